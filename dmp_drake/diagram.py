@@ -138,7 +138,8 @@ class RolloutDiagram:
 
 def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
                   time_step: float | None = DEFAULT_TIME_STEP_S, node_weights=None,
-                  coefficients=None, meshcat=None, log_period_s: float | None = None) -> RolloutDiagram:
+                  coefficients=None, meshcat=None, log_period_s: float | None = None,
+                  enforce_joint_limits: bool = False) -> RolloutDiagram:
     """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` compliant arms.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
@@ -146,6 +147,11 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     ``node_weights`` (K, 2 n_arms, M) and ``coefficients`` (K,) preload the Mixer (default: one
     node of zeros). ``meshcat`` adds a MeshcatVisualizer. Gear and drive states are logged every
     ``log_period_s`` (default: the time step, or 5 ms for continuous runs).
+
+    Joint limits are declared in the model file but, by default, *not* enforced by the plant:
+    Drake enforces them only in discrete mode, so enforcing them would make discrete and
+    continuous runs differ, and a hard stop would hide what evaluation must report (the largest
+    drive-side violation). The learner penalises violations instead (SPEC section 2).
     """
     if n_arms < 1:
         raise ValueError(f"n_arms must be >= 1, got {n_arms}")
@@ -157,6 +163,10 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     plant.mutable_gravity_field().set_gravity_vector([0.0, -arm.gravity_m_s2, 0.0])
     instances = [make_parser(plant, f"arm{i}" if n_arms > 1 else "").AddModelsFromUrl(ARM_URL)[0]
                  for i in range(n_arms)]
+    if not enforce_joint_limits:
+        for inst in instances:
+            for name in JOINTS:
+                plant.GetJointByName(name, inst).set_position_limits([-np.inf], [np.inf])
     plant.Finalize()
 
     n = 2 * n_arms

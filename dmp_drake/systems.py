@@ -38,8 +38,10 @@ def _as_basis(centers, widths, what: str) -> tuple[np.ndarray, np.ndarray]:
 class CanonicalSystem(LeafSystem):
     """Phase x of eq. (2), ``tau dx/dt = -alpha_x x``, x(0) = 1; output port ``phase``.
 
-    Parameters in the Context: [tau, alpha_x]. Discrete mode advances x by the exact factor
-    exp(-alpha_x h / tau) each step, so the phase has no discretisation error at all.
+    Parameters in the Context: [tau, alpha_x]. In discrete mode (step h) the port holds, during
+    the step [t, t + h), the exact phase at the step's *midpoint*, x(t + h/2): the forcing terms
+    computed from it are then held over the step at their midpoint value, which makes the
+    discrete DMP second-order accurate (exponential midpoint rule) instead of first-order.
     """
 
     def __init__(self, *, tau: float, alpha_x: float, time_step: float | None = None):
@@ -68,7 +70,9 @@ class CanonicalSystem(LeafSystem):
         if self.time_step is None:
             state.get_mutable_continuous_state().get_mutable_vector().SetAtIndex(0, 1.0)
         else:
-            state.get_mutable_discrete_state(0).SetAtIndex(0, 1.0)
+            tau, alpha_x = context.get_numeric_parameter(0).get_value()
+            x_mid = np.exp(-alpha_x * 0.5 * self.time_step / tau)
+            state.get_mutable_discrete_state(0).SetAtIndex(0, x_mid)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         tau, alpha_x = context.get_numeric_parameter(0).get_value()

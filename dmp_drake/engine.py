@@ -1,0 +1,258 @@
+"""The rollout engine: many rollouts of the real Drake Diagram, fast.
+
+Speed comes from three things, all measured in ``benchmarks/bench.py``:
+
+* a *bank*: ``bank_size`` independent arms in one MultibodyPlant, driven by one
+  2 bank_size-DOF DmpSystem, so each Python callback and each plant step serves many rollouts;
+* one Diagram, Context and Simulator built per process and reused (weights, goals and loads
+  are Context parameters; only time and state are reset);
+* a discrete plant (SAP, 5 ms step; joint damping implicit) with discrete DMP updates of the
+  same period, and worker processes for the cores (:func:`run_parallel`).
+
+A rollout that diverges (NaN, or a solver failure) gets ``ok = False`` and infinite errors, and
+never stops the batch: a failing bank is split until the bad rollout is isolated.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .arm import ArmModel, load_arm_model
+from .config import DmpConfig
+from .diagram import DEFAULT_TIME_STEP_S, RolloutDiagram, RolloutLog, build_diagram
+
+DEFAULT_BANK_SIZE = 50
+
+
+@dataclass
+class Batch:
+    """B rollouts: Cartesian goals (B, 2) m, loads (B,) kg, f1 (B, 2, N), f2 (B, 2, M)."""
+
+    goals_m: np.ndarray
+    loads_kg: np.ndarray
+    f1: np.ndarray
+    f2: np.ndarray
+
+    def __post_init__(self):
+        self.goals_m = np.atleast_2d(np.asarray(self.goals_m, dtype=float))
+        b = len(self.goals_m)
+        self.loads_kg = np.broadcast_to(np.asarray(self.loads_kg, dtype=float), (b,)).copy()
+        self.f1 = np.broadcast_to(np.asarray(self.f1, dtype=float),
+                                  (b,) + np.shape(self.f1)[-2:]).copy()
+        self.f2 = np.broadcast_to(np.asarray(self.f2, dtype=float),
+                                  (b,) + np.shape(self.f2)[-2:]).copy()
+
+    def __len__(self):
+        return len(self.goals_m)
+
+    def take(self, idx) -> "Batch":
+        return Batch(self.goals_m[idx], self.loads_kg[idx], self.f1[idx], self.f2[idx])
+
+
+@dataclass
+class Outcome:
+    """Per-rollout results of a Batch (arrays of length B, positions (B, 2))."""
+
+    final_position_m: np.ndarray  # drive-side end effector at T
+    hold_position_m: np.ndarray  # at T + hold
+    error_m: np.ndarray
+    hold_error_m: np.ndarray
+    settle_error_m: np.ndarray  # mean distance to the target over [T, T + hold]
+    joint_limit_violation_rad: np.ndarray  # largest drive-side violation over the rollout
+    ok: np.ndarray  # False where the rollout diverged
+    cost_to_go: np.ndarray | None = None  # (B, n_steps) running cost-to-go, for PI2
+
+    @staticmethod
+    def concatenate(parts: list["Outcome"]) -> "Outcome":
+        fields = Outcome.__dataclass_fields__
+        out = {}
+        for name in fields:
+            values = [getattr(p, name) for p in parts]
+            out[name] = None if any(v is None for v in values) else np.concatenate(values)
+        return Outcome(**out)
+
+
+class RolloutEngine:
+    """Runs Batches on one reusable bank Diagram (one per process)."""
+
+    def __init__(self, *, bank_size: int = DEFAULT_BANK_SIZE, config: DmpConfig = DmpConfig(),
+                 time_step: float = DEFAULT_TIME_STEP_S, hold_s: float = 1.0):
+        if hold_s < 0:
+            raise ValueError(f"hold must be >= 0 s, got {hold_s}")
+        self.bank_size = bank_size
+        self.config = config
+        self.time_step = time_step
+        self.hold_s = hold_s
+        self.arm: ArmModel = load_arm_model()
+        self._banks: dict[int, RolloutDiagram] = {}
+
+    def _bank(self, n: int) -> RolloutDiagram:
+        if n not in self._banks:
+            self._banks[n] = build_diagram(n, config=self.config, time_step=self.time_step)
+        return self._banks[n]
+
+    def goal_angles(self, goals_m) -> np.ndarray:
+        return np.array([self.arm.inverse_kinematics(g) for g in np.atleast_2d(goals_m)])
+
+    def run(self, batch: Batch, *, with_cost_to_go: bool = False) -> Outcome:
+        """All rollouts of ``batch``, ``bank_size`` at a time."""
+        parts = []
+        for start in range(0, len(batch), self.bank_size):
+            part = batch.take(slice(start, start + self.bank_size))
+            parts.append(self._run_contained(part, with_cost_to_go))
+        return Outcome.concatenate(parts)
+
+    def run_log(self, batch: Batch) -> RolloutLog:
+        """Full trajectories of up to ``bank_size`` rollouts (for plots and tests)."""
+        if len(batch) > self.bank_size:
+            raise ValueError(f"run_log takes at most {self.bank_size} rollouts")
+        return self._simulate(batch, len(batch))
+
+    def _simulate(self, batch: Batch, n_arms: int) -> RolloutLog:
+        bank = self._bank(n_arms)
+        pad = n_arms - len(batch)
+        goals = self.goal_angles(batch.goals_m)
+        f1, f2, loads = batch.f1, batch.f2, batch.loads_kg
+        if pad:  # fill unused slots with a harmless rollout (the first one again)
+            rep = np.zeros(pad, dtype=int)
+            goals, f1, f2 = (np.concatenate([a, a[rep]]) for a in (goals, f1, f2))
+            loads = np.concatenate([loads, loads[rep]])
+        return bank.run(goals_rad=goals, loads_kg=loads, f1_weights=f1, f2_weights=f2,
+                        duration_s=self.config.duration_s + self.hold_s)
+
+    def _run_contained(self, batch: Batch, with_cost_to_go: bool) -> Outcome:
+        bad = ~(np.isfinite(batch.f1).all(axis=(1, 2)) & np.isfinite(batch.f2).all(axis=(1, 2)))
+        if bad.any():  # never hand NaN weights to Drake: they cannot produce a rollout
+            out = self._failed(len(batch), with_cost_to_go)
+            good = np.flatnonzero(~bad)
+            if good.size:
+                sub = self._run_contained(batch.take(good), with_cost_to_go)
+                _assign(out, good, sub)
+            return out
+        n_arms = self.bank_size if len(batch) > 1 else 1
+        try:
+            log = self._simulate(batch, n_arms)
+            out = self._outcome(log, batch, with_cost_to_go)
+            diverged = ~np.isfinite(out.error_m) | ~np.isfinite(out.hold_error_m)
+        except RuntimeError:
+            diverged = np.ones(len(batch), dtype=bool)
+            out = None
+        if out is not None and not diverged.any():
+            return out
+        if len(batch) == 1:
+            return self._failed(1, with_cost_to_go)
+        # Split to isolate the divergent rollout(s); the others keep their results.
+        half = len(batch) // 2
+        return Outcome.concatenate([
+            self._run_contained(batch.take(slice(0, half)), with_cost_to_go),
+            self._run_contained(batch.take(slice(half, None)), with_cost_to_go)])
+
+    def _failed(self, n: int, with_cost_to_go: bool) -> Outcome:
+        inf = np.full(n, np.inf)
+        steps = self._n_cost_steps() if with_cost_to_go else None
+        return Outcome(np.full((n, 2), np.nan), np.full((n, 2), np.nan), inf.copy(), inf.copy(),
+                       inf.copy(), inf.copy(), np.zeros(n, dtype=bool),
+                       np.full((n, steps), np.inf) if steps else None)
+
+    def _n_cost_steps(self) -> int:
+        return int(round((self.config.duration_s + self.hold_s) / self.time_step)) + 1
+
+    def _outcome(self, log: RolloutLog, batch: Batch, with_cost_to_go: bool) -> Outcome:
+        b = len(batch)
+        T = self.config.duration_s
+        drive = log.drive[:, :b]
+        ee = self.arm.forward_kinematics(drive)  # (n_samples, b, 2)
+        target = batch.goals_m[None]
+        dist = np.linalg.norm(ee - target, axis=-1)  # (n_samples, b)
+        i_T = log.index_at(T)
+        i_H = log.index_at(T + self.hold_s)
+        violation = self.arm.limit_violation_rad(drive)  # (n_samples, b)
+        cost_to_go = None
+        if with_cost_to_go:
+            # running cost: joint-limit violation (rad^2 per second, heavily weighted);
+            # the terminal cost is added by the task
+            r = 1e4 * violation**2 * log_dt(log)
+            cost_to_go = np.cumsum(r[::-1], axis=0)[::-1].T.copy()
+        return Outcome(
+            final_position_m=ee[i_T], hold_position_m=ee[i_H], error_m=dist[i_T],
+            hold_error_m=dist[i_H], settle_error_m=dist[i_T:i_H + 1].mean(axis=0),
+            joint_limit_violation_rad=violation.max(axis=0),
+            ok=np.isfinite(dist).all(axis=0), cost_to_go=cost_to_go)
+
+
+def log_dt(log: RolloutLog) -> float:
+    return float(log.t[1] - log.t[0]) if log.t.size > 1 else 0.0
+
+
+def _assign(out: Outcome, idx, sub: Outcome) -> None:
+    for name in Outcome.__dataclass_fields__:
+        target, value = getattr(out, name), getattr(sub, name)
+        if target is not None and value is not None:
+            target[idx] = value
+
+
+# -- worker processes ---------------------------------------------------------------------------
+_WORKER_ENGINE: RolloutEngine | None = None
+
+
+def _init_worker(kwargs: dict) -> None:
+    global _WORKER_ENGINE
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _WORKER_ENGINE = RolloutEngine(**kwargs)
+
+
+def _run_in_worker(batch: Batch, with_cost_to_go: bool) -> Outcome:
+    return _WORKER_ENGINE.run(batch, with_cost_to_go=with_cost_to_go)
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+class ParallelEngine:
+    """A RolloutEngine per worker process; a Batch is split into bank-sized chunks.
+
+    Drake Diagrams and Contexts do not pickle, so each worker builds its own (fork start).
+    ``workers=1`` runs in this process.
+    """
+
+    def __init__(self, *, workers: int | None = None, executor: Executor | None = None,
+                 **engine_kwargs):
+        self.workers = workers or default_workers()
+        self.engine_kwargs = engine_kwargs
+        self.local = RolloutEngine(**engine_kwargs)
+        self._own_executor = executor is None and self.workers > 1
+        if self._own_executor:
+            import multiprocessing as mp
+            executor = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"),
+                                           initializer=_init_worker, initargs=(engine_kwargs,))
+        self.executor = executor
+
+    @property
+    def bank_size(self) -> int:
+        return self.local.bank_size
+
+    def run(self, batch: Batch, *, with_cost_to_go: bool = False) -> Outcome:
+        if self.executor is None or len(batch) <= self.bank_size:
+            return self.local.run(batch, with_cost_to_go=with_cost_to_go)
+        # Chunks of whole banks, spread evenly over the workers.
+        n_chunks = max(self.workers, int(np.ceil(len(batch) / self.bank_size)))
+        bounds = np.linspace(0, len(batch), n_chunks + 1).astype(int)
+        chunks = [batch.take(slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        futures = [self.executor.submit(_run_in_worker, c, with_cost_to_go) for c in chunks]
+        return Outcome.concatenate([f.result() for f in futures])
+
+    def close(self) -> None:
+        if self._own_executor and self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

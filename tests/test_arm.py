@@ -1,0 +1,74 @@
+"""The compliant arm: model constants, kinematics, statics (SPEC section 2)."""
+
+import numpy as np
+import pytest
+
+from dmp_drake.arm import UnreachableGoalError
+from dmp_drake.diagram import build_diagram
+
+CORNERS = [(0.25, -0.05), (0.25, 0.05), (0.50, -0.05), (0.50, 0.05)]
+
+
+def test_model_constants_as_parsed_by_drake(arm):
+    assert arm.link1_m == pytest.approx(0.265, abs=1e-12)
+    assert arm.link2_m == pytest.approx(0.275, abs=1e-12)
+    assert arm.stiffness == (10.0, 10.0) and arm.damping == (6.0, 6.0)
+    np.testing.assert_allclose(arm.lower_rad, [-np.pi / 2, 0.0])
+    np.testing.assert_allclose(arm.upper_rad, [np.pi / 2, 3 * np.pi / 4])
+
+
+def test_hanging_start_position(arm):
+    np.testing.assert_allclose(arm.forward_kinematics(arm.start_rad), [0.0, -0.540], atol=1e-12)
+
+
+def test_ik_inverts_fk_on_elbow_down_branch(arm):
+    rng = np.random.default_rng(0)
+    for goal in np.column_stack([rng.uniform(0.24, 0.52, 200), rng.uniform(-0.1, 0.1, 200)]):
+        if np.hypot(*goal) > 0.539:
+            continue
+        theta = arm.inverse_kinematics(goal)
+        assert 0.0 <= theta[1] <= 3 * np.pi / 4
+        np.testing.assert_allclose(arm.forward_kinematics(theta), goal, atol=1e-12)
+
+
+def test_drake_fk_and_gravity_match_analytic(arm):
+    rd = build_diagram(1)
+    ctx = rd.plant.CreateDefaultContext()
+    rd.plant.GetBodyByName("load").SetMass(ctx, 0.45)
+    theta = arm.inverse_kinematics([0.41, 0.03])
+    rd.plant.SetPositions(ctx, theta)
+    ee = rd.plant.GetFrameByName("end_effector").CalcPoseInWorld(ctx).translation()
+    np.testing.assert_allclose(ee[:2], [0.41, 0.03], atol=1e-12)
+    np.testing.assert_allclose(-rd.plant.CalcGravityGeneralizedForces(ctx),
+                               arm.gravity_torque(theta, 0.45), rtol=1e-12)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ((0.7, 0.0), "unreachable"), ((0.0, 0.0), "unreachable"),
+    ((0.1, 0.1), "joint2"), ((-0.3, 0.1), "joint1"), ((np.nan, 0.0), "finite")])
+def test_bad_goals_are_refused(arm, bad, match):
+    with pytest.raises(UnreachableGoalError, match=match):
+        arm.inverse_kinematics(bad)
+
+
+def test_static_sag_matches_analytic_point_mass_equilibrium(arm):
+    """f1 = f2 = 0 and a long hold: k (g - theta) = G(theta), at the grid corners, both loads."""
+    rd = build_diagram(8)
+    goals = np.array([g for g in CORNERS for _ in (0.3, 0.6)])
+    loads = np.array([m for _ in CORNERS for m in (0.3, 0.6)])
+    gear = np.array([arm.inverse_kinematics(g) for g in goals])
+    log = rd.run(goals_rad=gear, loads_kg=loads, f1_weights=np.zeros((8, 2, 10)),
+                 f2_weights=np.zeros((8, 2, 12)), duration_s=20.0)
+    ee = arm.forward_kinematics(log.drive[-1])
+    analytic = np.array([arm.forward_kinematics(arm.static_drive_angles(q, m))
+                         for q, m in zip(gear, loads)])
+    # the residual equation itself holds at the analytic solution
+    for q, m in zip(gear, loads):
+        th = arm.static_drive_angles(q, m)
+        np.testing.assert_allclose(10 * (q - th), arm.gravity_torque(th, m), atol=1e-10)
+    deviation_mm = 1e3 * np.linalg.norm(ee - analytic, axis=1)
+    sag_mm = 1e3 * np.linalg.norm(ee - goals, axis=1)
+    assert deviation_mm.max() < 0.2
+    assert 25.0 < sag_mm.min() < 27.0 and 190.0 < sag_mm.max() < 192.0  # 26-191 mm (SPEC)
+    # the gear side sat exactly on the IK goal: the sag is all compliance
+    np.testing.assert_allclose(log.gear[-1], gear, atol=1e-9)

@@ -1,0 +1,45 @@
+"""`dmp-drake evaluate` end to end, and bad input: one clear line, exit 2, no traceback."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "dmp_drake", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_evaluate_json_fields_and_uncompensated_sag():
+    p = run("evaluate", "--goal", "0.5", "0.05", "--load", "0.6", "--no-f2", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    for key in ("goal_m", "load_kg", "final_position_m", "error_m", "hold_position_m",
+                "hold_error_m", "joint_limit_violation_rad"):
+        assert key in out
+    assert out["goal_m"] == [0.5, 0.05] and out["load_kg"] == 0.6
+    err = np.linalg.norm(np.array(out["final_position_m"]) - out["goal_m"])
+    assert err == pytest.approx(out["error_m"], abs=1e-12)
+    assert 0.15 < out["hold_error_m"] < 0.2  # the sag f2 must remove (static: 190.7 mm)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--goal", "0.7", "0.0", "--load", "0.5"], "unreachable"),
+    (["--goal", "0.1", "0.1", "--load", "0.5", "--extrapolate"], "joint2"),
+    (["--goal", "0.3", "0.0", "--load", "0"], "load must be > 0"),
+    (["--goal", "0.3", "0.0", "--load", "-1"], "load must be > 0"),
+    (["--goal", "0.3", "0.0", "--load", "nan"], "finite"),
+    (["--goal", "0.3", "0.0"], "required"),
+    (["--goal", "0.3", "0.0", "--load", "0.7"], "outside the trained grid"),
+    (["--goal", "0.52", "0.0", "--load", "0.4"], "outside the trained grid"),
+    (["--goal", "0.3", "0.0", "--load", "0.4", "--weights", "/nonexistent.npz"], "does not exist"),
+])
+def test_bad_input_is_one_clear_line(args, words):
+    p = run("evaluate", *args)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert words in p.stderr
+    assert len(p.stderr.strip().splitlines()) <= 3  # argparse adds its usage line
