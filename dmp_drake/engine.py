@@ -16,6 +16,7 @@ never stops the batch: a failing bank is split until the bad rollout is isolated
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -196,17 +197,18 @@ def _assign(out: Outcome, idx, sub: Outcome) -> None:
 
 
 # -- worker processes ---------------------------------------------------------------------------
-_WORKER_ENGINE: RolloutEngine | None = None
+_WORKER = threading.local()  # one engine per process (and per thread, for thread pools)
 
 
 def _init_worker(kwargs: dict) -> None:
-    global _WORKER_ENGINE
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER_ENGINE = RolloutEngine(**kwargs)
+    _WORKER.engine = RolloutEngine(**kwargs)
+    _WORKER.kwargs = kwargs
 
 
-def _run_in_worker(batch: Batch, with_cost_to_go: bool) -> Outcome:
-    return _WORKER_ENGINE.run(batch, with_cost_to_go=with_cost_to_go)
+def _run_in_worker(batch: Batch, with_cost_to_go: bool, kwargs: dict) -> Outcome:
+    if getattr(_WORKER, "kwargs", None) != kwargs:  # any Executor works: build on first use
+        _init_worker(kwargs)
+    return _WORKER.engine.run(batch, with_cost_to_go=with_cost_to_go)
 
 
 def default_workers() -> int:
@@ -216,13 +218,14 @@ def default_workers() -> int:
 class ParallelEngine:
     """A RolloutEngine per worker process; a Batch is split into bank-sized chunks.
 
-    Drake Diagrams and Contexts do not pickle, so each worker builds its own (fork start).
+    Drake Diagrams and Contexts do not pickle, so each worker builds its own engine on first
+    use (a fork-started process pool by default; any ``concurrent.futures.Executor`` works).
     ``workers=1`` runs in this process.
     """
 
     def __init__(self, *, workers: int | None = None, executor: Executor | None = None,
                  **engine_kwargs):
-        self.workers = workers or default_workers()
+        self.workers = workers or getattr(executor, "_max_workers", None) or default_workers()
         self.engine_kwargs = engine_kwargs
         self.local = RolloutEngine(**engine_kwargs)
         self._own_executor = executor is None and self.workers > 1
@@ -243,7 +246,8 @@ class ParallelEngine:
         n_chunks = max(self.workers, int(np.ceil(len(batch) / self.bank_size)))
         bounds = np.linspace(0, len(batch), n_chunks + 1).astype(int)
         chunks = [batch.take(slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        futures = [self.executor.submit(_run_in_worker, c, with_cost_to_go) for c in chunks]
+        futures = [self.executor.submit(_run_in_worker, c, with_cost_to_go, self.engine_kwargs)
+                   for c in chunks]
         return Outcome.concatenate([f.result() for f in futures])
 
     def close(self) -> None:

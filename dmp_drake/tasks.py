@@ -1,0 +1,149 @@
+"""Costs, as task objects kept apart from the optimiser (PI2) and the task solver (the engine).
+
+A task turns candidate weights into a :class:`~dmp_drake.engine.Batch` of rollouts and the
+rollouts' :class:`~dmp_drake.engine.Outcome` into per-time-step costs-to-go for PI2.
+
+Cost of one rollout (both tasks), in mm so that numbers read naturally:
+
+    terminal  = e(T) + e(T + hold) + mean_{[T, T + hold]} e(t)      (drive-side end effector)
+    running   = 1e4 * violation(t)^2 * dt                           (joint limits, rad)
+    S_i       = terminal + sum_{j >= i} running_j
+
+e(T) is the paper's error; e(T + hold) and the mean over the hold make the arm *stay* at the
+target (SPEC section 3: hold error at T + 1 s). Diverged rollouts cost +inf and simply get
+probability 0 in the PI2 update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import equations as eq
+from .arm import ArmModel
+from .config import DmpConfig
+from .engine import Batch, Outcome
+
+MM = 1e3
+
+
+def terminal_cost_mm(outcome: Outcome) -> np.ndarray:
+    return MM * (outcome.error_m + outcome.hold_error_m + outcome.settle_error_m)
+
+
+def static_f2(arm: ArmModel, config: DmpConfig, goal_m, load_kg: float) -> np.ndarray:
+    """f2 weights that hold the drive side at the goal at rest, all bases equal (2, M).
+
+    At rest eq. (5) gives y = g + f2 / (alpha_z beta_z); holding the link at theta* = IK(goal)
+    needs the gear at q* = theta* + G(theta*)/k (the springs carry gravity), so
+    f2 = alpha_z beta_z G(theta*) / k. This is the warm start of every f2.
+    """
+    theta = arm.inverse_kinematics(goal_m)
+    g = gravity_torque_from_drake(theta, load_kg)
+    value = config.alpha_z * config.beta_z * g / np.array(arm.stiffness)
+    return np.repeat(value[:, None], config.n_f2, axis=1)
+
+
+_GRAVITY_PLANT = None
+
+
+def gravity_torque_from_drake(theta, load_kg: float) -> np.ndarray:
+    """-tau_g(theta) from Drake's MultibodyPlant (the torque the springs must supply)."""
+    global _GRAVITY_PLANT
+    if _GRAVITY_PLANT is None:
+        from .diagram import build_diagram
+        rd = build_diagram(1)
+        _GRAVITY_PLANT = (rd.plant, rd.plant.CreateDefaultContext())
+    plant, ctx = _GRAVITY_PLANT
+    plant.GetBodyByName("load").SetMass(ctx, float(load_kg))
+    plant.SetPositions(ctx, np.asarray(theta, dtype=float))
+    return -plant.CalcGravityGeneralizedForces(ctx)
+
+
+@dataclass
+class CostSampling:
+    """Which engine samples PI2 sees: every ``stride``-th step of the rollout."""
+
+    time_step_s: float
+    duration_s: float
+    stride: int = 10
+
+    @property
+    def indices(self) -> np.ndarray:
+        n = int(round(self.duration_s / self.time_step_s)) + 1
+        return np.arange(0, n, self.stride)
+
+    @property
+    def times_s(self) -> np.ndarray:
+        return self.indices * self.time_step_s
+
+
+@dataclass
+class F2Task:
+    """One grid node: reach ``goal_m`` with ``load_kg`` using the fixed, shared f1."""
+
+    goal_m: np.ndarray
+    load_kg: float
+    f1: np.ndarray
+    sampling: CostSampling
+    config: DmpConfig
+
+    def features(self) -> np.ndarray:
+        c, h = self.config.f2_basis()
+        x = eq.phase(self.sampling.times_s, self.config.tau, self.config.alpha_x)
+        return eq.f2_features(x, c, h)
+
+    def batch(self, candidates: np.ndarray) -> Batch:
+        k = len(candidates)
+        return Batch(np.tile(self.goal_m, (k, 1)), self.load_kg, self.f1, candidates)
+
+    def rollouts_per_candidate(self) -> int:
+        return 1
+
+    def cost_to_go(self, outcome: Outcome) -> np.ndarray:
+        running = outcome.cost_to_go[:, self.sampling.indices]
+        return running + terminal_cost_mm(outcome)[:, None]
+
+
+@dataclass
+class F1Task:
+    """One f1 shared by every goal and load: the mean cost over ``cases``.
+
+    Each case (goal, load) runs with its static f2 warm start, the f2 every node starts from,
+    so f1 learns the part of the movement that all goals and loads share: getting the
+    compliant links to the target by T without overshoot, given gravity held statically.
+    """
+
+    cases: list  # [(goal_m, load_kg, f2_weights)]
+    sampling: CostSampling
+    config: DmpConfig
+
+    def features(self) -> np.ndarray:
+        c, h = self.config.f1_basis()
+        x = eq.phase(self.sampling.times_s, self.config.tau, self.config.alpha_x)
+        return eq.f1_features(x, c, h)
+
+    def rollouts_per_candidate(self) -> int:
+        return len(self.cases)
+
+    def batch(self, candidates: np.ndarray) -> Batch:
+        k = len(candidates)
+        goals = np.array([c[0] for c in self.cases] * k)
+        loads = np.array([c[1] for c in self.cases] * k)
+        f2 = np.array([c[2] for c in self.cases] * k)
+        f1 = np.repeat(candidates, len(self.cases), axis=0)
+        return Batch(goals, loads, f1, f2)
+
+    def cost_to_go(self, outcome: Outcome) -> np.ndarray:
+        per = outcome.cost_to_go[:, self.sampling.indices] + terminal_cost_mm(outcome)[:, None]
+        return per.reshape(-1, len(self.cases), per.shape[1]).mean(axis=1)
+
+
+def f1_training_cases(arm: ArmModel, config: DmpConfig, grid) -> list:
+    """The grid's four corners and its centre, each with the lightest and heaviest load."""
+    xs, ys = grid.xs, grid.ys
+    goals = [(xs[0], ys[0]), (xs[0], ys[-1]), (xs[-1], ys[0]), (xs[-1], ys[-1]),
+             (0.5 * (xs[0] + xs[-1]), 0.5 * (ys[0] + ys[-1]))]
+    loads = (grid.loads_kg[0], grid.loads_kg[-1])
+    return [(np.array(g), m, static_f2(arm, config, g, m)) for g in goals for m in loads]
