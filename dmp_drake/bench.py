@@ -1,9 +1,103 @@
-"""(in progress)"""
+"""``dmp-drake bench``: rollout throughput of the naive way against the rollout engine.
+
+The naive way is what a pydrake user writes first: the full Diagram (continuous plant,
+continuous DMP), a fresh ``Simulator`` per rollout with Drake's default integrator and
+accuracy, one rollout at a time. The engine runs the same candidates in banks on a discrete
+plant over worker processes. Both are timed in the same run; their terminal end-effector
+positions are compared.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+AGREEMENT_M = 0.25e-3
 
 
-def add_arguments(parser):
-    pass
+def candidates(weights, n: int, seed: int):
+    """``n`` random goals and loads inside the trained grid, with their f1 + mixed f2."""
+    from .evaluation import mixture_batch
+    rng = np.random.default_rng(seed)
+    g = weights.grid
+    goals = np.column_stack([rng.uniform(g.xs[0], g.xs[-1], n), rng.uniform(g.ys[0], g.ys[-1], n)])
+    loads = rng.uniform(g.loads_kg[0], g.loads_kg[-1], n)
+    return mixture_batch(weights, goals, loads)
 
 
-def main(args):
-    raise NotImplementedError("bench is not implemented yet")
+def run_naive(batch, config) -> tuple[np.ndarray, float]:
+    """Terminal end-effector positions (n, 2) and seconds, one fresh Simulator per rollout."""
+    from pydrake.systems.analysis import Simulator
+    from .diagram import build_diagram
+    rd = build_diagram(1, config=config, time_step=None)
+    final = np.empty((len(batch), 2))
+    t0 = time.perf_counter()
+    for i in range(len(batch)):
+        simulator = Simulator(rd.diagram)  # Drake's defaults: RK3, error-controlled
+        log = rd.run(goals_rad=rd.arm.inverse_kinematics(batch.goals_m[i])[None],
+                     loads_kg=batch.loads_kg[i:i + 1], f1_weights=batch.f1[i:i + 1],
+                     f2_weights=batch.f2[i:i + 1], duration_s=config.duration_s,
+                     simulator=simulator)
+        final[i] = rd.arm.forward_kinematics(log.drive[-1, 0])
+    return final, time.perf_counter() - t0
+
+
+def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
+          weights_path=None) -> dict:
+    from .engine import ParallelEngine
+    from .weights import load_weights
+    weights = load_weights(weights_path)
+    config = weights.config
+    naive_batch = candidates(weights, n_naive, seed)
+    naive_final, naive_s = run_naive(naive_batch, config)
+    # the engine: the naive candidates, then enough more for a steady rate
+    big = candidates(weights, n_engine, seed)
+    with ParallelEngine(workers=workers, config=config, hold_s=0.0) as engine:
+        same = engine.run(naive_batch)
+        engine.run(big.take(slice(0, engine.bank_size * engine.workers)))  # warm the workers
+        t0 = time.perf_counter()
+        out = engine.run(big)
+        engine_s = time.perf_counter() - t0
+        workers_used = engine.workers
+        bank = engine.bank_size
+        step = engine.local.time_step
+    diff = np.linalg.norm(same.final_position_m - naive_final, axis=1)
+    naive_rate = n_naive / naive_s
+    engine_rate = n_engine / engine_s
+    return dict(
+        naive_rollouts_per_s=naive_rate, engine_rollouts_per_s=engine_rate,
+        ratio=engine_rate / naive_rate, max_abs_difference_m=float(diff.max()),
+        agree_within_m=AGREEMENT_M, agree=bool(diff.max() <= AGREEMENT_M),
+        workers=workers_used, bank_size=bank, engine_time_step_s=step,
+        rollout_duration_s=config.duration_s, naive_rollouts=n_naive,
+        engine_rollouts=n_engine, engine_all_ok=bool(out.ok.all()), seed=seed,
+        weights=str(weights.path))
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--workers", type=int, default=None, help="engine worker processes")
+    p.add_argument("--naive", type=int, default=8, help="rollouts for the naive way (default 8)")
+    p.add_argument("--engine", type=int, default=2000, help="rollouts for the engine (default 2000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random goals and loads")
+    p.add_argument("--weights", metavar="PATH", help="weights .npz (default: shipped weights)")
+
+
+def main(args) -> int:
+    if min(args.naive, args.engine) < 1:
+        raise ValueError("--naive and --engine need at least 1 rollout")
+    r = bench(n_naive=args.naive, n_engine=args.engine, workers=args.workers, seed=args.seed,
+              weights_path=args.weights)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(f"naive  (fresh Simulator, continuous plant, RK3 default accuracy, 1 at a time): "
+              f"{r['naive_rollouts_per_s']:8.2f} rollouts/s")
+        print(f"engine (banks of {r['bank_size']}, discrete {1e3 * r['engine_time_step_s']:g} ms, "
+              f"{r['workers']} workers):              {r['engine_rollouts_per_s']:8.1f} rollouts/s")
+        print(f"ratio {r['ratio']:.0f}x; terminal end effector engine vs naive: max "
+              f"{1e3 * r['max_abs_difference_m']:.4f} mm (must be <= 0.25 mm: "
+              f"{'ok' if r['agree'] else 'FAILED'})")
+    return 0 if r["agree"] else 1

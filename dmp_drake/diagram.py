@@ -26,9 +26,10 @@ from .arm import JOINTS, LOAD_BODY, ARM_URL, ArmModel, load_arm_model, make_pars
 from .config import DmpConfig
 from .systems import CanonicalSystem, DmpSystem, Mixer
 
-#: Step of the discrete plant and the DMP used by the rollout engine. Chosen by the accuracy
-#: study in tests/test_engine.py: terminal end effector within 0.25 mm of a fine continuous run.
-DEFAULT_TIME_STEP_S = 0.005
+#: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
+#: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
+#: tests/test_reproduce.py: terminal end effector within 0.25 mm of a fine continuous run.
+DEFAULT_TIME_STEP_S = 0.01
 
 
 @dataclass
@@ -46,10 +47,34 @@ class RolloutLog:
                                                             self.drive, self.drive_velocity)))
 
     def index_at(self, t_s: float) -> int:
+        """Index of the sample at ``t_s`` (which must lie on the sample grid)."""
         i = int(np.argmin(np.abs(self.t - t_s)))
-        if abs(self.t[i] - t_s) > 1e-6 + 0.5 * (self.t[1] - self.t[0] if self.t.size > 1 else 0):
-            raise ValueError(f"no sample near t = {t_s} s (log covers {self.t[0]}..{self.t[-1]} s)")
+        if abs(self.t[i] - t_s) > 1e-9:
+            raise ValueError(f"no sample at t = {t_s} s (log covers {self.t[0]}..{self.t[-1]} s)")
         return i
+
+    def drive_at(self, t_s: float) -> np.ndarray:
+        """Drive-side angles (n_arms, 2) at ``t_s``, linear between samples."""
+        if not self.t[0] - 1e-9 <= t_s <= self.t[-1] + 1e-9:
+            raise ValueError(f"t = {t_s} s is outside the log ({self.t[0]}..{self.t[-1]} s)")
+        i = int(np.clip(np.searchsorted(self.t, t_s) - 1, 0, self.t.size - 2))
+        a = (t_s - self.t[i]) / (self.t[i + 1] - self.t[i])
+        return (1 - a) * self.drive[i] + a * self.drive[i + 1]
+
+    def extrapolated_with(self, coarse: "RolloutLog") -> "RolloutLog":
+        """Richardson extrapolation 2 x(h) - x(2h) on the coarse log's sample times.
+
+        ``self`` is a run at step h, ``coarse`` the same rollouts at 2h. The discrete plant is
+        first order in the step, so the combination cancels the leading error term.
+        """
+        fine = RolloutLog(self.t[::2], *(a[::2] for a in (self.gear, self.gear_velocity,
+                                                          self.drive, self.drive_velocity)))
+        n = min(fine.t.size, coarse.t.size)
+        if not np.allclose(fine.t[:n], coarse.t[:n], atol=1e-9):
+            raise ValueError("Richardson pair: sample times of the two runs do not align")
+        return RolloutLog(coarse.t[:n].copy(), *(2 * f[:n] - c[:n] for f, c in zip(
+            (fine.gear, fine.gear_velocity, fine.drive, fine.drive_velocity),
+            (coarse.gear, coarse.gear_velocity, coarse.drive, coarse.drive_velocity))))
 
 
 @dataclass
@@ -88,14 +113,16 @@ class RolloutDiagram:
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
         self.simulator.get_mutable_integrator().set_target_accuracy(accuracy)
 
-    def run(self, *, goals_rad, loads_kg, f1_weights, f2_weights, duration_s: float) -> RolloutLog:
+    def run(self, *, goals_rad, loads_kg, f1_weights, f2_weights, duration_s: float,
+            simulator: Simulator | None = None) -> RolloutLog:
         """One rollout of every arm of the bank, from the hanging start at rest.
 
         goals_rad (n_arms, 2) gear-side DMP goals; loads_kg (n_arms,); f1_weights
         (n_arms, 2, N); f2_weights (n_arms, 2, M) -- the (already mixed) f2 of each arm.
+        ``simulator``: another Simulator of this Diagram (default: the one built with it).
         """
         n = self.n_arms
-        sim = self.simulator
+        sim = self.simulator if simulator is None else simulator
         root = sim.get_mutable_context()
         root.SetTime(0.0)
         start = np.tile(self.arm.start_rad, n)
@@ -158,7 +185,8 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     arm = load_arm_model()
     builder = DiagramBuilder()
     plant_config = MultibodyPlantConfig(time_step=0.0 if time_step is None else time_step,
-                                        discrete_contact_approximation="sap")
+                                        discrete_contact_approximation="sap",
+                                        use_sampled_output_ports=False)
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     plant.mutable_gravity_field().set_gravity_vector([0.0, -arm.gravity_m_s2, 0.0])
     instances = [make_parser(plant, f"arm{i}" if n_arms > 1 else "").AddModelsFromUrl(ARM_URL)[0]

@@ -6,8 +6,13 @@ Speed comes from three things, all measured in ``benchmarks/bench.py``:
   2 bank_size-DOF DmpSystem, so each Python callback and each plant step serves many rollouts;
 * one Diagram, Context and Simulator built per process and reused (weights, goals and loads
   are Context parameters; only time and state are reset);
-* a discrete plant (SAP, 5 ms step; joint damping implicit) with discrete DMP updates of the
-  same period, and worker processes for the cores (:func:`run_parallel`).
+* a discrete plant (SAP, joint damping implicit) with discrete DMP updates of the same period,
+  and worker processes for the cores (:class:`ParallelEngine`);
+* Richardson extrapolation: SAP's scheme is first order in the step h, so every bank runs at
+  h = 10 ms *and* at 2h = 20 ms and the engine reports 2 x(h) - x(2h) on the 20 ms samples.
+  That cancels the leading error term: on trained rollouts the terminal end effector is
+  0.05-0.08 mm from a continuous radau3 run at accuracy 1e-7, where a single run needs
+  h = 2.5 ms (twice the cost of the pair) to get within 0.2 mm (tests/test_reproduce.py).
 
 A rollout that diverges (NaN, or a solver failure) gets ``ok = False`` and infinite errors, and
 never stops the batch: a failing bank is split until the bad rollout is isolated.
@@ -81,20 +86,33 @@ class RolloutEngine:
     """Runs Batches on one reusable bank Diagram (one per process)."""
 
     def __init__(self, *, bank_size: int = DEFAULT_BANK_SIZE, config: DmpConfig = DmpConfig(),
-                 time_step: float = DEFAULT_TIME_STEP_S, hold_s: float = 1.0):
+                 time_step: float = DEFAULT_TIME_STEP_S, hold_s: float = 1.0,
+                 richardson: bool = True):
         if hold_s < 0:
             raise ValueError(f"hold must be >= 0 s, got {hold_s}")
         self.bank_size = bank_size
         self.config = config
         self.time_step = time_step
+        self.richardson = richardson
         self.hold_s = hold_s
         self.arm: ArmModel = load_arm_model()
-        self._banks: dict[int, RolloutDiagram] = {}
+        self._banks: dict[tuple, RolloutDiagram] = {}
 
-    def _bank(self, n: int) -> RolloutDiagram:
-        if n not in self._banks:
-            self._banks[n] = build_diagram(n, config=self.config, time_step=self.time_step)
-        return self._banks[n]
+    @property
+    def sample_period_s(self) -> float:
+        """Spacing of the samples the engine reports (2h with Richardson extrapolation)."""
+        return 2 * self.time_step if self.richardson else self.time_step
+
+    @property
+    def simulated_s(self) -> float:
+        """T + hold, rounded up to the sample grid."""
+        p = self.sample_period_s
+        return float(np.ceil((self.config.duration_s + self.hold_s) / p - 1e-9) * p)
+
+    def _bank(self, n: int, h: float) -> RolloutDiagram:
+        if (n, h) not in self._banks:
+            self._banks[(n, h)] = build_diagram(n, config=self.config, time_step=h)
+        return self._banks[(n, h)]
 
     def goal_angles(self, goals_m) -> np.ndarray:
         return np.array([self.arm.inverse_kinematics(g) for g in np.atleast_2d(goals_m)])
@@ -114,7 +132,6 @@ class RolloutEngine:
         return self._simulate(batch, len(batch))
 
     def _simulate(self, batch: Batch, n_arms: int) -> RolloutLog:
-        bank = self._bank(n_arms)
         pad = n_arms - len(batch)
         goals = self.goal_angles(batch.goals_m)
         f1, f2, loads = batch.f1, batch.f2, batch.loads_kg
@@ -122,8 +139,11 @@ class RolloutEngine:
             rep = np.zeros(pad, dtype=int)
             goals, f1, f2 = (np.concatenate([a, a[rep]]) for a in (goals, f1, f2))
             loads = np.concatenate([loads, loads[rep]])
-        return bank.run(goals_rad=goals, loads_kg=loads, f1_weights=f1, f2_weights=f2,
-                        duration_s=self.config.duration_s + self.hold_s)
+        def run(h):
+            return self._bank(n_arms, h).run(goals_rad=goals, loads_kg=loads, f1_weights=f1,
+                                             f2_weights=f2, duration_s=self.simulated_s)
+        fine = run(self.time_step)
+        return fine.extrapolated_with(run(2 * self.time_step)) if self.richardson else fine
 
     def _run_contained(self, batch: Batch, with_cost_to_go: bool) -> Outcome:
         bad = ~(np.isfinite(batch.f1).all(axis=(1, 2)) & np.isfinite(batch.f2).all(axis=(1, 2)))
@@ -160,7 +180,7 @@ class RolloutEngine:
                        np.full((n, steps), np.inf) if steps else None)
 
     def _n_cost_steps(self) -> int:
-        return int(round((self.config.duration_s + self.hold_s) / self.time_step)) + 1
+        return int(round(self.simulated_s / self.sample_period_s)) + 1
 
     def _outcome(self, log: RolloutLog, batch: Batch, with_cost_to_go: bool) -> Outcome:
         b = len(batch)
@@ -170,19 +190,21 @@ class RolloutEngine:
         target = batch.goals_m[None]
         dist = np.linalg.norm(ee - target, axis=-1)  # (n_samples, b)
         i_T = log.index_at(T)
-        i_H = log.index_at(T + self.hold_s)
+        ee_hold = self.arm.forward_kinematics(log.drive_at(T + self.hold_s)[:b])
+        hold_error = np.linalg.norm(ee_hold - batch.goals_m, axis=-1)
+        in_hold = (log.t >= T - 1e-9) & (log.t <= T + self.hold_s + 1e-9)
         violation = self.arm.limit_violation_rad(drive)  # (n_samples, b)
         cost_to_go = None
         if with_cost_to_go:
-            # running cost: joint-limit violation (rad^2 per second, heavily weighted);
+            # running cost: joint-limit violation (rad^2 s, heavily weighted, see tasks.py);
             # the terminal cost is added by the task
-            r = 1e4 * violation**2 * log_dt(log)
+            r = 1e6 * violation**2 * log_dt(log)
             cost_to_go = np.cumsum(r[::-1], axis=0)[::-1].T.copy()
         return Outcome(
-            final_position_m=ee[i_T], hold_position_m=ee[i_H], error_m=dist[i_T],
-            hold_error_m=dist[i_H], settle_error_m=dist[i_T:i_H + 1].mean(axis=0),
+            final_position_m=ee[i_T], hold_position_m=ee_hold, error_m=dist[i_T],
+            hold_error_m=hold_error, settle_error_m=dist[in_hold].mean(axis=0),
             joint_limit_violation_rad=violation.max(axis=0),
-            ok=np.isfinite(dist).all(axis=0), cost_to_go=cost_to_go)
+            ok=np.isfinite(dist).all(axis=0) & np.isfinite(hold_error), cost_to_go=cost_to_go)
 
 
 def log_dt(log: RolloutLog) -> float:

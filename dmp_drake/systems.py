@@ -10,7 +10,8 @@ every rollout: set the parameters, reset time, ``Simulator.Initialize()``, ``Adv
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from . import equations as eq
 
@@ -126,6 +127,11 @@ class DmpSystem(LeafSystem):
 
         self.phase_input = self.DeclareVectorInputPort("phase", 1)
         self.f2_input = self.DeclareVectorInputPort("f2", n)
+        # Everything derived from the parameters alone, recomputed only when they change.
+        self._derived = self.DeclareCacheEntry(
+            "f1 weights scaled by (g - y0), basis, alpha_z beta_z g",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_derived),
+            prerequisites_of_calc={self.all_parameters_ticket()})
         if time_step is None:
             self.DeclareContinuousState(2 * n)
             ticket = self.xc_ticket()
@@ -157,16 +163,19 @@ class DmpSystem(LeafSystem):
             self.ndof, self.n_basis)
 
     # -- dynamics -------------------------------------------------------------------------------
-    def _forcing(self, context) -> np.ndarray:
-        """f1 + f2 at the current phase (eq. 5)."""
-        x = self.phase_input.Eval(context)[0]
+    def _calc_derived(self, context, value) -> None:
         p = context.get_numeric_parameter
         goal = p(self.goal_parameter).get_value()
-        start = p(self.start_parameter).get_value()
         w = p(self.weights_parameter).get_value().reshape(self.ndof, self.n_basis)
-        g = eq.f1_features(x, p(self.centers_parameter).get_value(),
-                           p(self.widths_parameter).get_value())
-        forcing = (w @ g) * (goal - start)
+        scaled = w * (goal - p(self.start_parameter).get_value())[:, None]
+        value.set_value((scaled, p(self.centers_parameter).get_value().copy(),
+                         p(self.widths_parameter).get_value().copy(),
+                         self.alpha_z * self.beta_z * goal))
+
+    def _forcing(self, context) -> np.ndarray:
+        """f1 + f2 at the current phase (eq. 5); f1 = (w . g(x)) (g - y0), eq. (3)."""
+        scaled, centers, widths, _ = self._derived.Eval(context)
+        forcing = scaled @ eq.f1_features(self.phase_input.Eval(context)[0], centers, widths)
         if self.f2_input.HasValue(context):
             forcing = forcing + self.f2_input.Eval(context)
         return forcing
@@ -190,8 +199,7 @@ class DmpSystem(LeafSystem):
     def _discrete_update(self, context, discrete_state):
         s = context.get_discrete_state(0).get_value()
         y, z = s[:self.ndof], s[self.ndof:]
-        goal = context.get_numeric_parameter(self.goal_parameter).get_value()
-        u = self.alpha_z * self.beta_z * goal + self._forcing(context)
+        u = self._derived.Eval(context)[3] + self._forcing(context)
         y1, z1 = self._step(y, z, u)
         discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([y1, z1]))
 
@@ -235,6 +243,10 @@ class Mixer(LeafSystem):
         self.centers_parameter = self.DeclareNumericParameter(BasicVector(centers))
         self.widths_parameter = self.DeclareNumericParameter(BasicVector(widths))
         self.phase_input = self.DeclareVectorInputPort("phase", 1)
+        self._mixed = self.DeclareCacheEntry(
+            "mixed f2 weights sum_k b_k W_k and the basis",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_mixed),
+            prerequisites_of_calc={self.all_parameters_ticket()})
         self.f2_output = self.DeclareVectorOutputPort(
             "f2", self.ndof, self._calc_f2,
             prerequisites_of_calc={self.phase_input.ticket(), self.all_parameters_ticket()})
@@ -263,9 +275,11 @@ class Mixer(LeafSystem):
         w = p(self.weights_parameter).get_value().reshape(self.n_nodes, self.ndof, self.n_basis)
         return np.tensordot(p(self.coefficients_parameter).get_value(), w, axes=1)
 
-    def _calc_f2(self, context, output):
+    def _calc_mixed(self, context, value) -> None:
         p = context.get_numeric_parameter
-        x = self.phase_input.Eval(context)[0]
-        g = eq.f2_features(x, p(self.centers_parameter).get_value(),
-                           p(self.widths_parameter).get_value())
-        output.SetFromVector(self.mixed_weights(context) @ g)
+        value.set_value((self.mixed_weights(context), p(self.centers_parameter).get_value().copy(),
+                         p(self.widths_parameter).get_value().copy()))
+
+    def _calc_f2(self, context, output):
+        w, centers, widths = self._mixed.Eval(context)
+        output.SetFromVector(w @ eq.f2_features(self.phase_input.Eval(context)[0], centers, widths))

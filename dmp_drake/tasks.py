@@ -6,8 +6,13 @@ rollouts' :class:`~dmp_drake.engine.Outcome` into per-time-step costs-to-go for 
 Cost of one rollout (both tasks), in mm so that numbers read naturally:
 
     terminal  = e(T) + e(T + hold) + mean_{[T, T + hold]} e(t)      (drive-side end effector)
-    running   = 1e4 * violation(t)^2 * dt                           (joint limits, rad)
+                + 1e4 * max_t violation(t)                          (1 mrad costs like 10 mm)
+    running   = 1e6 * violation(t)^2 * dt                           (joint limits, rad)
     S_i       = terminal + sum_{j >= i} running_j
+
+The violation terms matter from the first instant: the arm starts hanging exactly at both
+lower limits (theta = (-pi/2, 0)), and with massless links a fast elbow swing kicks link 1 below
+-pi/2 by reaction unless the gear of joint 1 leads.
 
 e(T) is the paper's error; e(T + hold) and the mean over the hold make the arm *stay* at the
 target (SPEC section 3: hold error at T + 1 s). Diverged rollouts cost +inf and simply get
@@ -28,8 +33,12 @@ from .engine import Batch, Outcome
 MM = 1e3
 
 
+VIOLATION_COST_PER_RAD = 1e4
+
+
 def terminal_cost_mm(outcome: Outcome) -> np.ndarray:
-    return MM * (outcome.error_m + outcome.hold_error_m + outcome.settle_error_m)
+    return (MM * (outcome.error_m + outcome.hold_error_m + outcome.settle_error_m)
+            + VIOLATION_COST_PER_RAD * outcome.joint_limit_violation_rad)
 
 
 def static_f2(arm: ArmModel, config: DmpConfig, goal_m, load_kg: float) -> np.ndarray:
@@ -63,20 +72,20 @@ def gravity_torque_from_drake(theta, load_kg: float) -> np.ndarray:
 
 @dataclass
 class CostSampling:
-    """Which engine samples PI2 sees: every ``stride``-th step of the rollout."""
+    """Which engine samples PI2 sees: every ``stride``-th sample of the rollout."""
 
-    time_step_s: float
+    sample_period_s: float
     duration_s: float
-    stride: int = 10
+    stride: int = 2
 
     @property
     def indices(self) -> np.ndarray:
-        n = int(round(self.duration_s / self.time_step_s)) + 1
+        n = int(round(self.duration_s / self.sample_period_s)) + 1
         return np.arange(0, n, self.stride)
 
     @property
     def times_s(self) -> np.ndarray:
-        return self.indices * self.time_step_s
+        return self.indices * self.sample_period_s
 
 
 @dataclass

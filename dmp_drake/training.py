@@ -48,11 +48,11 @@ class Protocol:
     f2_updates: int
     rollouts_per_update: int = 10
     reuse: int = 5
-    f1_noise: float = 20.0
+    f1_noise: float = 50.0
     f2_noise: float = 10.0
     noise_decay: float = 0.97
     h: float = 10.0
-    cost_stride: int = 10
+    cost_stride: int = 2  # PI2 time steps every 2 engine samples: 40 ms
     episodic: bool = False
 
 
@@ -156,7 +156,7 @@ class Trainer:
 
     # -- phases ------------------------------------------------------------------------------
     def _sampling(self, engine) -> CostSampling:
-        return CostSampling(engine.local.time_step, self.config.duration_s + engine.local.hold_s,
+        return CostSampling(engine.local.sample_period_s, engine.local.simulated_s,
                             self.protocol.cost_stride)
 
     def _pi2(self, theta0, features, noise, time_weighting, seed) -> Pi2:

@@ -1,0 +1,53 @@
+"""Training on real Drake rollouts: PI2 lowers a node's error, checkpoints resume exactly."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dmp_drake.engine import ParallelEngine
+from dmp_drake.mixing import NodeGrid
+from dmp_drake.training import PROTOCOLS, Trainer, TrainingError, run_lockstep
+from dmp_drake.weights import load_weights
+
+TINY_GRID = NodeGrid(xs=(0.45, 0.5), ys=(0.0, 0.05), loads_kg=(0.3, 0.6))
+
+
+def test_short_training_lowers_node_error_tenfold(tmp_path):
+    proto = replace(PROTOCOLS["fast"], f2_updates=30)
+    trainer = Trainer(proto, tmp_path, workers=1)
+    with ParallelEngine(workers=1) as engine:
+        jobs = trainer.f2_jobs(engine, np.zeros((2, 10)), nodes=np.array([[0.5, 0.05, 0.6]]))
+        run_lockstep(jobs, engine, proto.f2_updates, desc="test")
+    curve = np.array(jobs[0].curve)  # (updates + 1, 3): cost, error at T, hold error
+    before, after = curve[0, 1], curve[int(np.argmin(curve[:, 0])), 1]
+    assert before > 0.010  # the static warm start alone misses by > 10 mm here
+    assert after < before / 10
+
+
+def test_interrupted_and_resumed_training_equals_uninterrupted(tmp_path):
+    proto = replace(PROTOCOLS["fast"], f2_updates=4, name="test")
+    f1 = np.zeros((2, 10))
+    a = Trainer(proto, tmp_path / "a", grid=TINY_GRID, workers=2).train(only="f2", f1_init=f1)
+    b_trainer = Trainer(proto, tmp_path / "b", grid=TINY_GRID, workers=2)
+    assert b_trainer.train(only="f2", f1_init=f1, stop_after_updates=2) is None
+    assert b_trainer.checkpoint_path.exists()
+    b = Trainer(proto, tmp_path / "b", grid=TINY_GRID, workers=2).train(
+        only="f2", f1_init=f1, resume=True)
+    np.testing.assert_array_equal(a.f2, b.f2)
+    assert not b_trainer.checkpoint_path.exists()  # removed once the weights are written
+    w = load_weights(tmp_path / "b" / "paper_grid.npz")
+    assert w.metadata["seed"] == 0 and w.metadata["protocol"]["name"] == "test"
+    assert (tmp_path / "b" / "paper_grid_learning_curves.png").stat().st_size > 10_000
+
+
+def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path):
+    proto = replace(PROTOCOLS["fast"], f2_updates=3, name="test")
+    t = Trainer(proto, tmp_path, grid=TINY_GRID, workers=1)
+    t.train(only="f2", f1_init=np.zeros((2, 10)), stop_after_updates=1)
+    other = Trainer(proto, tmp_path, grid=TINY_GRID, workers=1, seed=7)
+    with pytest.raises(TrainingError, match="different settings"):
+        other.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)
+    t.checkpoint_path.write_bytes(b"not a pickle")
+    with pytest.raises(TrainingError, match="corrupt"):
+        t.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)

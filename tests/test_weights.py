@@ -1,0 +1,56 @@
+"""Weights files: round trip, and every kind of bad file is a clear WeightsError."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dmp_drake.config import DmpConfig
+from dmp_drake.mixing import PAPER_GRID
+from dmp_drake.weights import TrainedWeights, WeightsError, load_weights
+
+
+def make(tmp_path):
+    rng = np.random.default_rng(0)
+    w = TrainedWeights(f1=rng.normal(size=(2, 10)), f2=rng.normal(size=(36, 2, 12)),
+                       grid=PAPER_GRID, metadata=dict(seed=3, command="test"))
+    return w.save(tmp_path / "w.npz")
+
+
+def test_round_trip_and_mixture_at_a_node_is_that_node(tmp_path):
+    path = make(tmp_path)
+    w = load_weights(path)
+    assert w.metadata["seed"] == 3 and w.config == DmpConfig()
+    for k, (x, y, m) in enumerate(PAPER_GRID.nodes()):
+        np.testing.assert_allclose(w.mixed_f2((x, y), m), w.f2[k], atol=1e-12)
+
+
+def test_wrong_shape_is_refused(tmp_path):
+    with pytest.raises(WeightsError, match=r"f2 weights must have shape \(36, 2, 12\)"):
+        TrainedWeights(f1=np.zeros((2, 10)), f2=np.zeros((35, 2, 12)), grid=PAPER_GRID)
+    path = make(tmp_path)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    meta["dmp_config"]["n_f2"] = 9
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(WeightsError, match="shape"):
+        load_weights(path)
+
+
+def test_corrupt_files_are_refused(tmp_path):
+    path = make(tmp_path)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(WeightsError, match="corrupt"):
+        load_weights(path)
+    path = make(tmp_path)
+    path.with_suffix(".json").write_text("{not json")
+    with pytest.raises(WeightsError, match="corrupt"):
+        load_weights(path)
+    with pytest.raises(WeightsError, match="does not exist"):
+        load_weights(tmp_path / "nothing.npz")
+
+
+def test_nan_weights_are_refused(tmp_path):
+    f1 = np.zeros((2, 10))
+    f1[0, 0] = np.nan
+    with pytest.raises(WeightsError, match="NaN"):
+        TrainedWeights(f1=f1, f2=np.zeros((36, 2, 12)), grid=PAPER_GRID)
