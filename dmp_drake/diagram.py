@@ -180,21 +180,10 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     continuous runs differ, and a hard stop would hide what evaluation must report (the largest
     drive-side violation). The learner penalises violations instead (SPEC section 2).
     """
-    if n_arms < 1:
-        raise ValueError(f"n_arms must be >= 1, got {n_arms}")
     arm = load_arm_model()
     builder = DiagramBuilder()
-    plant_config = MultibodyPlantConfig(time_step=0.0 if time_step is None else time_step,
-                                        discrete_contact_approximation="sap",
-                                        use_sampled_output_ports=False)
-    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
-    plant.mutable_gravity_field().set_gravity_vector([0.0, -arm.gravity_m_s2, 0.0])
-    instances = [make_parser(plant, f"arm{i}" if n_arms > 1 else "").AddModelsFromUrl(ARM_URL)[0]
-                 for i in range(n_arms)]
-    if not enforce_joint_limits:
-        for inst in instances:
-            for name in JOINTS:
-                plant.GetJointByName(name, inst).set_position_limits([-np.inf], [np.inf])
+    plant, _ = AddMultibodyPlant(plant_config(time_step), builder)
+    instances = add_compliant_arms(plant, n_arms, enforce_joint_limits=enforce_joint_limits)
     plant.Finalize()
 
     n = 2 * n_arms
@@ -213,7 +202,7 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     builder.Connect(canonical.phase_output, dmp.phase_input)
     builder.Connect(canonical.phase_output, mixer.phase_input)
     builder.Connect(mixer.f2_output, dmp.f2_input)
-    _add_series_elasticity(builder, plant, instances, arm, dmp.desired_state_output)
+    connect_gear_side(builder, plant, instances, dmp.desired_state_output)
 
     period = log_period_s or time_step or 0.005
     gear_logger = LogVectorOutput(dmp.desired_state_output, builder, period)
@@ -230,8 +219,39 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
                           n_arms=n_arms, time_step=time_step, config=config, arm=arm)
 
 
-def _add_series_elasticity(builder, plant, instances, arm: ArmModel, gear_state_port):
-    """actuation = k q + c dq/dt per joint (the drive-side -k theta - c dtheta/dt is in the model)."""
+def plant_config(time_step: float | None) -> MultibodyPlantConfig:
+    """The plant settings dmp_drake uses: continuous (None) or discrete SAP at ``time_step``."""
+    return MultibodyPlantConfig(time_step=0.0 if time_step is None else time_step,
+                                discrete_contact_approximation="sap",
+                                # outputs follow the state (no sampled copy): 25 % faster here
+                                use_sampled_output_ports=False)
+
+
+def add_compliant_arms(plant, n_arms: int = 1, *, enforce_joint_limits: bool = False) -> list:
+    """Parse ``n_arms`` copies of ``package://dmp_drake/arm.sdf`` into ``plant`` (not finalised).
+
+    Sets gravity to -y. Returns the model instances (named ``arm0``... when n_arms > 1).
+    """
+    if n_arms < 1:
+        raise ValueError(f"n_arms must be >= 1, got {n_arms}")
+    arm = load_arm_model()
+    plant.mutable_gravity_field().set_gravity_vector([0.0, -arm.gravity_m_s2, 0.0])
+    instances = [make_parser(plant, f"arm{i}" if n_arms > 1 else "").AddModelsFromUrl(ARM_URL)[0]
+                 for i in range(n_arms)]
+    if not enforce_joint_limits:
+        for inst in instances:
+            for name in JOINTS:
+                plant.GetJointByName(name, inst).set_position_limits([-np.inf], [np.inf])
+    return instances
+
+
+def connect_gear_side(builder, plant, instances, gear_state_port):
+    """Close the series elasticity: actuation = k q + c dq/dt per joint, from [q, dq/dt].
+
+    ``gear_state_port`` is a DMP's ``desired_state`` (2 DOFs per arm, arm-major); the drive-side
+    half, -k theta - c dtheta/dt, is already in the model (RevoluteSpring + joint damping).
+    """
+    arm = load_arm_model()
     n = 2 * len(instances)
     gain = np.zeros((plant.num_actuators(), 2 * n))
     for i, inst in enumerate(instances):

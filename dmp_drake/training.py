@@ -50,7 +50,7 @@ class Protocol:
     reuse: int = 5
     f1_noise: float = 50.0
     f2_noise: float = 10.0
-    noise_decay: float = 0.97
+    noise_decay: float = 0.98
     h: float = 10.0
     cost_stride: int = 2  # PI2 time steps every 2 engine samples: 40 ms
     episodic: bool = False
@@ -58,7 +58,7 @@ class Protocol:
 
 PROTOCOLS = {
     "paper": Protocol("paper", f1_trials=20, f1_updates=100, f2_trials=20, f2_updates=100),
-    "fast": Protocol("fast", f1_trials=2, f1_updates=60, f2_trials=1, f2_updates=100),
+    "fast": Protocol("fast", f1_trials=2, f1_updates=100, f2_trials=1, f2_updates=150),
 }
 
 
