@@ -40,13 +40,17 @@ def plot_learning_curves(curves: dict, path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     for ax, key in zip(axes[0], panels):
         c = np.asarray(curves[key])  # (runs, updates + 1, 3): cost, error_T, hold_error
-        for run in c:
-            ax.semilogy(1e3 * run[:, 1], lw=0.8, alpha=0.6)
-        ax.semilogy(1e3 * np.median(c[:, :, 1], axis=0), "k", lw=2, label="median")
-        ax.axhline(2.0, color="r", ls="--", lw=1, label="2 mm target")
+        # f1: its cost (mean over the training cases, mm-equivalent); f2: the node's error at T
+        values = c[:, :, 0] if key == "f1" else 1e3 * c[:, :, 1]
+        for run in values:
+            ax.semilogy(run, lw=0.8, alpha=0.6)
+        ax.semilogy(np.median(values, axis=0), "k", lw=2, label="median")
+        if key == "f2":
+            ax.axhline(2.0, color="r", ls="--", lw=1, label="2 mm target")
         ax.set_xlabel("PI2 update")
-        ax.set_ylabel("error at T [mm]" + (" (worst training case)" if key == "f1" else ""))
-        ax.set_title("f1 trials" if key == "f1" else "f2 grid nodes (best trial each)")
+        ax.set_ylabel("cost: mean over training cases [mm]" if key == "f1" else "error at T [mm]")
+        ax.set_title("f1 trials (noise-free cost)" if key == "f1"
+                     else "f2 grid nodes (best trial each)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -76,9 +80,7 @@ def plot_error_surfaces(grid, error_m, node_grid, path, *, title: str) -> None:
         nodes = node_grid.nodes()
         trained = np.isclose(nodes[:, 2], m)
         if trained.any():
-            ax.plot(nodes[trained, 0], nodes[trained, 1], "w+", ms=7, mew=1.4,
-                    label="trained node")
-            ax.legend(loc="upper left", fontsize=7, framealpha=0.6)
+            ax.plot(nodes[trained, 0], nodes[trained, 1], "w+", ms=7, mew=1.4)
         else:
             ax.plot(nodes[:, 0], nodes[:, 1], "w.", ms=4)
         ax.set_title(f"{m:.3f} kg{' (trained)' if trained.any() else ''}: max {e.max():.2f} mm",
@@ -86,6 +88,8 @@ def plot_error_surfaces(grid, error_m, node_grid, path, *, title: str) -> None:
         ax.set_xlabel("goal x [m]")
     axes[0][0].set_ylabel("goal y [m]")
     fig.colorbar(im, ax=axes[0].tolist(), label=f"{title} [mm]", shrink=0.9)
+    fig.suptitle(f"{title}, one colour scale; + trained nodes, . nodes of the other loads",
+                 fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

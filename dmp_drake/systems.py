@@ -16,6 +16,29 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from . import equations as eq
 
 
+class _FeatureMemo:
+    """Memo of basis features by phase value, for discrete mode.
+
+    A discrete phase visits the same values in every rollout (x_n = x_0 r^n), so each step's
+    features are computed once per Diagram instead of once per rollout. Keyed on the basis too,
+    since centres and widths are parameters.
+    """
+
+    def __init__(self, features, limit: int = 8192):
+        self._features = features
+        self._memo: dict = {}
+        self._limit = limit
+
+    def __call__(self, x: float, centers: np.ndarray, widths: np.ndarray) -> np.ndarray:
+        key = (x, centers.tobytes(), widths.tobytes())
+        g = self._memo.get(key)
+        if g is None:
+            if len(self._memo) >= self._limit:
+                self._memo.clear()
+            g = self._memo[key] = self._features(x, centers, widths)
+        return g
+
+
 def _as_weights(weights, ndof: int, n_basis: int, what: str) -> np.ndarray:
     w = np.asarray(weights, dtype=float)
     if w.shape != (ndof, n_basis):
@@ -118,6 +141,7 @@ class DmpSystem(LeafSystem):
         weights = _as_weights(weights, n, self.n_basis, "f1")
         self.tau, self.alpha_z, self.beta_z = float(tau), float(alpha_z), float(beta_z)
         self.time_step = time_step
+        self._f1_features = eq.f1_features if time_step is None else _FeatureMemo(eq.f1_features)
 
         self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
         self.start_parameter = self.DeclareNumericParameter(BasicVector(start))
@@ -175,7 +199,7 @@ class DmpSystem(LeafSystem):
     def _forcing(self, context) -> np.ndarray:
         """f1 + f2 at the current phase (eq. 5); f1 = (w . g(x)) (g - y0), eq. (3)."""
         scaled, centers, widths, _ = self._derived.Eval(context)
-        forcing = scaled @ eq.f1_features(self.phase_input.Eval(context)[0], centers, widths)
+        forcing = scaled @ self._f1_features(self.phase_input.Eval(context)[0], centers, widths)
         if self.f2_input.HasValue(context):
             forcing = forcing + self.f2_input.Eval(context)
         return forcing
@@ -222,6 +246,8 @@ class Mixer(LeafSystem):
 
     def __init__(self, *, node_weights, centers, widths, coefficients=None):
         super().__init__()
+        # the Mixer has no time step of its own: memoise, bounded, whatever feeds its phase
+        self._f2_features = _FeatureMemo(eq.f2_features)
         centers, widths = _as_basis(centers, widths, "f2 basis")
         w = np.asarray(node_weights, dtype=float)
         if w.ndim == 2:
@@ -282,4 +308,5 @@ class Mixer(LeafSystem):
 
     def _calc_f2(self, context, output):
         w, centers, widths = self._mixed.Eval(context)
-        output.SetFromVector(w @ eq.f2_features(self.phase_input.Eval(context)[0], centers, widths))
+        output.SetFromVector(w @ self._f2_features(self.phase_input.Eval(context)[0], centers,
+                                                   widths))

@@ -261,7 +261,8 @@ class Trainer:
             if only == "f1":
                 f2 = np.array([static_f2(engine.local.arm, self.config, n[:2], n[2])
                                for n in self.grid.nodes()])
-                return self._finish(f1, f2, f1_curves, None, only, time.perf_counter() - t_start)
+                return self._finish(f1, f2, f1_curves, None, only, time.perf_counter() - t_start,
+                                engine=_engine_settings(engine))
 
             # phase 2: the f2 grid
             jobs = self.f2_jobs(engine, f1)
@@ -291,19 +292,18 @@ class Trainer:
                                 time.perf_counter() - t_start,
                                 node_costs=[min(j.best_cost for j in jobs if j.key[1] == k)
                                             for k in range(n_nodes)],
-                                node_errors=[_best_record(jobs, k) for k in range(n_nodes)])
+                                node_errors=[_best_record(jobs, k) for k in range(n_nodes)],
+                                engine=_engine_settings(engine))
 
     def _finish(self, f1, f2, f1_curves, f2_curves, only, seconds, node_costs=None,
-                node_errors=None) -> TrainedWeights:
+                node_errors=None, engine=None) -> TrainedWeights:
         meta = dict(
             protocol=asdict(self.protocol), seed=self.seed, command=self.command,
             package_version=__version__, trained=only, training_seconds=round(seconds, 1),
-            time_step_s=None, node_best_cost=node_costs,
+            engine=engine, node_best_cost=node_costs,
             node_error_m=None if node_errors is None else [e[0] for e in node_errors],
             node_hold_error_m=None if node_errors is None else [e[1] for e in node_errors],
             created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
-        from .diagram import DEFAULT_TIME_STEP_S
-        meta["time_step_s"] = DEFAULT_TIME_STEP_S
         weights = TrainedWeights(f1=f1, f2=f2, grid=self.grid, config=self.config, metadata=meta)
         weights.save(self.out_dir / f"{self.name}.npz")
         curves = {}
@@ -319,6 +319,12 @@ class Trainer:
         if self.checkpoint_path.exists():
             self.checkpoint_path.unlink()
         return weights
+
+
+def _engine_settings(engine) -> dict:
+    e = engine.local
+    return dict(time_step_s=e.time_step, richardson=e.richardson, bank_size=e.bank_size,
+                hold_s=e.hold_s, workers=engine.workers)
 
 
 def _best_record(jobs, k):

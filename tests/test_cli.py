@@ -43,3 +43,19 @@ def test_bad_input_is_one_clear_line(args, words):
     assert "Traceback" not in p.stderr
     assert words in p.stderr
     assert len(p.stderr.strip().splitlines()) <= 3  # argparse adds its usage line
+
+
+def test_weights_of_the_wrong_shape_or_corrupt_are_one_clear_line(tmp_path):
+    from dmp_drake.mixing import PAPER_GRID
+    from dmp_drake.weights import TrainedWeights
+    good = TrainedWeights(f1=np.zeros((2, 10)), f2=np.zeros((36, 2, 12)), grid=PAPER_GRID)
+    path = good.save(tmp_path / "w.npz")
+    data = dict(np.load(path))
+    data["f2_weights"] = np.zeros((36, 2, 7))
+    np.savez(path, **data)
+    p = run("evaluate", "--goal", "0.3", "0.0", "--load", "0.4", "--weights", str(path))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "f2 weights must have shape (36, 2, 12)" in p.stderr
+    path.write_bytes(b"garbage")
+    p = run("evaluate", "--goal", "0.3", "0.0", "--load", "0.4", "--weights", str(path))
+    assert p.returncode == 2 and "corrupt" in p.stderr and "Traceback" not in p.stderr

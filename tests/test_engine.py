@@ -73,3 +73,13 @@ def test_zero_forcing_accuracy_is_first_order_in_step(arm):
         dev.append(np.linalg.norm(arm.forward_kinematics(log.drive[log.index_at(2.0), 0]) - p_ref))
     assert 1.7 < dev[0] / dev[1] < 2.3  # first order
     assert dev[1] < 0.35e-3
+
+
+def test_any_executor_works(engine, arm):
+    from concurrent.futures import ThreadPoolExecutor
+    b = batch(arm)
+    big = Batch(np.tile(b.goals_m, (20, 1)), np.tile(b.loads_kg, 20), np.tile(b.f1, (20, 1, 1)),
+                np.tile(b.f2, (20, 1, 1)))
+    with ThreadPoolExecutor(2) as pool, ParallelEngine(executor=pool, hold_s=1.0) as pe:
+        out = pe.run(big)
+    np.testing.assert_array_equal(out.final_position_m, engine.run(big).final_position_m)

@@ -80,3 +80,17 @@ def test_reproduce_on_a_tiny_grid_writes_every_promised_file(tmp_path):
         assert {"max_error_m", "mean_error_m", "p95_error_m", "max_hold_error_m"} <= set(r)
         assert r["mean_error_m"] <= r["p95_error_m"] <= r["max_error_m"]
     assert "| 0.300 |" in p.stdout and "| 0.450 |" in p.stdout
+
+
+def test_random_goals_and_loads_inside_the_grid_meet_the_target(weights):
+    """Generalisation: goals and loads drawn anywhere in the grid, not on the 10 mm lattice."""
+    rng = np.random.default_rng(2026)
+    n = 300
+    g = weights.grid
+    goals = np.column_stack([rng.uniform(g.xs[0], g.xs[-1], n), rng.uniform(g.ys[0], g.ys[-1], n)])
+    loads = rng.uniform(g.loads_kg[0], g.loads_kg[-1], n)
+    out = RolloutEngine(hold_s=1.0).run(mixture_batch(weights, goals, loads))
+    assert out.ok.all()
+    assert out.error_m.max() <= 2e-3
+    assert out.hold_error_m.max() <= 2e-3
+    assert out.joint_limit_violation_rad.max() <= 1e-4
