@@ -47,7 +47,7 @@ def run_naive(batch, config) -> tuple[np.ndarray, float]:
 def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
           weights_path=None) -> dict:
     from .engine import ParallelEngine
-    from .weights import load_weights
+    from .weights import display_path, load_weights
     weights = load_weights(weights_path)
     config = weights.config
     naive_batch = candidates(weights, n_naive, seed)
@@ -73,7 +73,7 @@ def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0
         workers=workers_used, bank_size=bank, engine_time_step_s=step,
         rollout_duration_s=config.duration_s, naive_rollouts=n_naive,
         engine_rollouts=n_engine, engine_all_ok=bool(out.ok.all()), seed=seed,
-        weights=str(weights.path))
+        weights=display_path(weights.path))
 
 
 def add_arguments(p) -> None:

@@ -66,7 +66,7 @@ def cmd_evaluate(args) -> int:
     from .engine import Batch, RolloutEngine
     from .config import DmpConfig
     from .mixing import PAPER_GRID
-    from .weights import default_weights_path, load_weights
+    from .weights import default_weights_path, display_path, load_weights
 
     arm = load_arm_model()
     goal = np.array(args.goal)
@@ -90,7 +90,7 @@ def cmd_evaluate(args) -> int:
         config = weights.config
         f1 = weights.f1
         f2 = weights.mixed_f2(goal, args.load, extrapolate=True)
-        source = str(weights.path)
+        source = display_path(weights.path)
     if args.no_f2:
         f2 = np.zeros_like(f2)
     engine = RolloutEngine(bank_size=1, config=config, hold_s=args.hold)

@@ -10,9 +10,9 @@ Speed comes from three things, all measured in ``benchmarks/bench.py``:
   and worker processes for the cores (:class:`ParallelEngine`);
 * Richardson extrapolation: SAP's scheme is first order in the step h, so every bank runs at
   h = 10 ms *and* at 2h = 20 ms and the engine reports 2 x(h) - x(2h) on the 20 ms samples.
-  That cancels the leading error term: on trained rollouts the terminal end effector is
-  0.05-0.08 mm from a continuous radau3 run at accuracy 1e-7, where a single run needs
-  h = 2.5 ms (twice the cost of the pair) to get within 0.2 mm (tests/test_reproduce.py).
+  That cancels the leading error term: with the shipped weights the terminal end effector is
+  0.064-0.081 mm from a continuous radau3 run at accuracy 1e-7, where single runs deviate by up
+  to 0.35 mm at 5 ms and 0.18 mm at 2.5 ms (tests/test_reproduce.py checks <= 0.25 mm).
 
 A rollout that diverges (NaN, or a solver failure) gets ``ok = False`` and infinite errors, and
 never stops the batch: a failing bank is split until the bad rollout is isolated.

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .engine import Batch, Outcome, ParallelEngine
-from .weights import TrainedWeights, load_weights
+from .weights import TrainedWeights, display_path, load_weights
 
 PAPER_CLAIM_M = 0.010
 TARGET_M = 0.002
@@ -93,9 +93,10 @@ def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome) -> di
         meets_paper_claim=bool(out.error_m.max() <= PAPER_CLAIM_M),
         meets_target=bool(max(out.error_m.max(), out.hold_error_m.max()) <= TARGET_M
                           and out.joint_limit_violation_rad.max() <= 0.0),
-        weights=str(weights.path), protocol=meta.get("protocol", {}).get("name"),
+        weights=display_path(weights.path) if weights.path else None,
+        protocol=meta.get("protocol", {}).get("name"),
         seed=meta.get("seed"), training_command=meta.get("command"),
-        grid_step_m=float(grid.xs[1] - grid.xs[0]) if len(grid.xs) > 1 else None,
+        grid_step_m=round(float(grid.xs[1] - grid.xs[0]), 9) if len(grid.xs) > 1 else None,
         loads_kg=grid.loads.tolist(), per_load=per_load)
 
 

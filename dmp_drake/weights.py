@@ -91,6 +91,16 @@ def atomic_write(path: Path, write) -> None:
         raise
 
 
+def display_path(path) -> str:
+    """``path`` relative to the working directory when it lies below it (results files stay
+    machine-independent), else absolute."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def default_weights_path() -> Path:
     from .arm import models_dir
     return models_dir() / "weights" / f"{DEFAULT_WEIGHTS_NAME}.npz"
