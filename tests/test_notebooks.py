@@ -26,3 +26,14 @@ def test_compose_notebook_reaches_an_untrained_goal():
 
 
 import numpy as np  # noqa: E402
+
+
+def test_readme_python_example_reaches_the_goal(capsys):
+    import re
+    readme = (NOTEBOOKS.parent / "README.md").read_text()
+    (block,) = re.findall(r"```python\n(.*?)```", readme, re.S)
+    namespace: dict = {}
+    exec(compile(block, "README.md", "exec"), namespace)
+    plant, pc = namespace["plant"], namespace["pc"]
+    ee = namespace["arm"].forward_kinematics(plant.GetPositions(pc))
+    assert np.linalg.norm(ee - namespace["goal_m"]) < 2e-3
