@@ -138,7 +138,8 @@ def main(argv=None) -> int:
     except (UsageError, UnreachableGoalError, WeightsError, ValueError) as e:
         print(f"dmp-drake: error: {e}", file=sys.stderr)
     except KeyboardInterrupt:
-        print("dmp-drake: interrupted", file=sys.stderr)
+        print("dmp-drake: interrupted (training checkpoints after every update: rerun with "
+              "--resume to continue)", file=sys.stderr)
         return 130
     return 2
 

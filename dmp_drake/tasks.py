@@ -87,6 +87,13 @@ class CostSampling:
     def times_s(self) -> np.ndarray:
         return self.indices * self.sample_period_s
 
+    def phases(self, config: DmpConfig) -> np.ndarray:
+        return eq.phase(self.times_s, config.tau, config.alpha_x)
+
+    def cost_to_go(self, outcome: Outcome) -> np.ndarray:
+        """S_i of every rollout at the sampled steps: terminal + remaining running cost."""
+        return outcome.cost_to_go[:, self.indices] + terminal_cost_mm(outcome)[:, None]
+
 
 @dataclass
 class F2Task:
@@ -99,9 +106,7 @@ class F2Task:
     config: DmpConfig
 
     def features(self) -> np.ndarray:
-        c, h = self.config.f2_basis()
-        x = eq.phase(self.sampling.times_s, self.config.tau, self.config.alpha_x)
-        return eq.f2_features(x, c, h)
+        return eq.f2_features(self.sampling.phases(self.config), *self.config.f2_basis())
 
     def batch(self, candidates: np.ndarray) -> Batch:
         k = len(candidates)
@@ -111,8 +116,7 @@ class F2Task:
         return 1
 
     def cost_to_go(self, outcome: Outcome) -> np.ndarray:
-        running = outcome.cost_to_go[:, self.sampling.indices]
-        return running + terminal_cost_mm(outcome)[:, None]
+        return self.sampling.cost_to_go(outcome)
 
 
 @dataclass
@@ -129,9 +133,7 @@ class F1Task:
     config: DmpConfig
 
     def features(self) -> np.ndarray:
-        c, h = self.config.f1_basis()
-        x = eq.phase(self.sampling.times_s, self.config.tau, self.config.alpha_x)
-        return eq.f1_features(x, c, h)
+        return eq.f1_features(self.sampling.phases(self.config), *self.config.f1_basis())
 
     def rollouts_per_candidate(self) -> int:
         return len(self.cases)
@@ -145,7 +147,7 @@ class F1Task:
         return Batch(goals, loads, f1, f2)
 
     def cost_to_go(self, outcome: Outcome) -> np.ndarray:
-        per = outcome.cost_to_go[:, self.sampling.indices] + terminal_cost_mm(outcome)[:, None]
+        per = self.sampling.cost_to_go(outcome)
         return per.reshape(-1, len(self.cases), per.shape[1]).mean(axis=1)
 
 
