@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="allow goals/loads outside the trained grid (f2 extrapolated)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--plot", metavar="PNG", help="also save the trajectories as a figure")
+    ev.add_argument("--meshcat", action="store_true",
+                    help="also animate the rollout in Meshcat (prints the URL; waits for Enter "
+                         "when run from a terminal)")
 
     from . import training, evaluation, bench  # noqa: F401  (their parsers)
     training.add_arguments(sub.add_parser("train", help="learn f1 and the f2 grid with PI2"))
@@ -107,6 +110,8 @@ def cmd_evaluate(args) -> int:
         from .plots import plot_rollout
         plot_rollout(engine.run_log(batch), engine.arm, goal, config, args.plot)
         result["plot"] = args.plot
+    if args.meshcat:
+        result["meshcat_url"] = _animate(engine, batch, config)
     if args.json:
         print(json.dumps(result))
     else:
@@ -118,6 +123,23 @@ def cmd_evaluate(args) -> int:
               f"{result['hold_position_m'][1]:.5f}) m, error {1e3 * result['hold_error_m']:.3f} mm")
         print(f"  largest joint-limit violation {result['joint_limit_violation_rad']:.2e} rad")
     return 0
+
+
+def _animate(engine, batch, config) -> str:
+    """Replay one rollout (single 10 ms run, the engine's finer half) as a Meshcat recording."""
+    from pydrake.geometry import StartMeshcat
+    from .diagram import build_diagram
+    meshcat = StartMeshcat()
+    rd = build_diagram(1, config=config, time_step=engine.time_step, meshcat=meshcat)
+    meshcat.StartRecording()
+    rd.run(goals_rad=engine.goal_angles(batch.goals_m), loads_kg=batch.loads_kg,
+           f1_weights=batch.f1, f2_weights=batch.f2, duration_s=engine.simulated_s)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    url = meshcat.web_url()
+    if sys.stdin is not None and sys.stdin.isatty():
+        input(f"Meshcat: {url} (press Enter to quit) ")
+    return url
 
 
 def main(argv=None) -> int:
