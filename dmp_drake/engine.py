@@ -139,6 +139,7 @@ class RolloutEngine:
             rep = np.zeros(pad, dtype=int)
             goals, f1, f2 = (np.concatenate([a, a[rep]]) for a in (goals, f1, f2))
             loads = np.concatenate([loads, loads[rep]])
+
         def run(h):
             return self._bank(n_arms, h).run(goals_rad=goals, loads_kg=loads, f1_weights=f1,
                                              f2_weights=f2, duration_s=self.simulated_s)
