@@ -59,3 +59,29 @@ def test_weights_of_the_wrong_shape_or_corrupt_are_one_clear_line(tmp_path):
     path.write_bytes(b"garbage")
     p = run("evaluate", "--goal", "0.3", "0.0", "--load", "0.4", "--weights", str(path))
     assert p.returncode == 2 and "corrupt" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_train_command_writes_weights_with_its_metadata(tmp_path):
+    out = tmp_path / "w"
+    p = run("train", "--f1-trials", "1", "--f1-updates", "1", "--f2-updates", "1",
+            "--workers", "1", "--seed", "5", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    meta = json.loads((out / "paper_grid.json").read_text())
+    assert meta["seed"] == 5 and meta["command"].startswith("dmp-drake train --f1-trials 1")
+    assert meta["protocol"]["f2_updates"] == 1 and len(meta["node_error_m"]) == 36
+    assert (out / "paper_grid_learning_curves.png").exists()
+    assert not (out / "paper_grid.checkpoint.pkl").exists()
+    p = run("evaluate", "--goal", "0.33", "0.01", "--load", "0.41", "--weights",
+            str(out / "paper_grid.npz"), "--json")
+    assert p.returncode == 0 and json.loads(p.stdout)["ok"]
+
+
+def test_bench_json_reports_both_ways_and_their_agreement():
+    p = run("bench", "--json", "--naive", "2", "--engine", "100", "--workers", "1")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    for key in ("naive_rollouts_per_s", "engine_rollouts_per_s", "ratio", "max_abs_difference_m",
+                "workers"):
+        assert key in r
+    assert r["max_abs_difference_m"] <= 0.25e-3 and r["workers"] == 1
+    assert r["ratio"] == pytest.approx(r["engine_rollouts_per_s"] / r["naive_rollouts_per_s"])
