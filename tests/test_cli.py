@@ -42,7 +42,11 @@ def test_bad_input_is_one_clear_line(args, words):
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
     assert words in p.stderr
-    assert len(p.stderr.strip().splitlines()) <= 3  # argparse adds its usage line
+    lines = p.stderr.strip().splitlines()
+    errors = [line for line in lines if line.startswith("dmp-drake")]
+    assert len(errors) == 1 and words in errors[0]  # one error line ...
+    usage = [line for line in lines if line not in errors]  # ... after argparse's usage, if any
+    assert not usage or (usage[0].startswith("usage:") and all(u.startswith(" ") for u in usage[1:]))
 
 
 def test_weights_of_the_wrong_shape_or_corrupt_are_one_clear_line(tmp_path):
