@@ -183,7 +183,7 @@ class Trainer:
             theta0 = static_f2(arm, self.config, (x, y), m)
             for t in range(self.protocol.f2_trials):
                 # one seed per trial, shared by all nodes: neighbouring nodes explore alike,
-                # which keeps their f2 functions alike and their mixtures smooth
+                # meant to keep their f2 functions alike and their mixtures smooth
                 jobs.append(Job(("f2", k, t), task, self._pi2(
                     theta0, task.features(), self.protocol.f2_noise, "uniform",
                     seed=self.seed * 1000 + 500 + t)))
@@ -216,8 +216,10 @@ class Trainer:
 
     @staticmethod
     def _restore_jobs(jobs: list[Job], states: list[dict]) -> None:
+        if [j.key for j in jobs] != [tuple(s["key"]) for s in states]:
+            raise TrainingError("checkpoint holds other PI2 runs (another grid or trial count); "
+                                "use another --out or drop --resume")
         for j, s in zip(jobs, states):
-            assert j.key == tuple(s["key"])
             j.pi2.load_state_dict(s["pi2"])
             j.best_theta, j.best_cost, j.curve = s["best_theta"], s["best_cost"], list(s["curve"])
 
