@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain
 
@@ -101,7 +101,6 @@ class RolloutDiagram:
         if self.time_step is None:
             # Continuous reference runs: an error-controlled implicit integrator copes with the
             # stiff joint damping; accuracy is set by the caller (see ``set_accuracy``).
-            from pydrake.systems.analysis import ResetIntegratorFromFlags
             ResetIntegratorFromFlags(self.simulator, "radau3", 0.01)
         order = []
         for inst in self.instances:
@@ -109,7 +108,6 @@ class RolloutDiagram:
         self._order = np.array(order)
 
     def set_accuracy(self, accuracy: float, integrator: str = "radau3") -> None:
-        from pydrake.systems.analysis import ResetIntegratorFromFlags
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
         self.simulator.get_mutable_integrator().set_target_accuracy(accuracy)
 
