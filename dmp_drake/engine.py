@@ -70,7 +70,7 @@ class Outcome:
     settle_error_m: np.ndarray  # mean distance to the target over [T, T + hold]
     joint_limit_violation_rad: np.ndarray  # largest drive-side violation over the rollout
     ok: np.ndarray  # False where the rollout diverged
-    cost_to_go: np.ndarray | None = None  # (B, n_steps) running cost-to-go, for PI2
+    violation_rad: np.ndarray | None = None  # (B, n_samples) drive-side violation over time
 
     @staticmethod
     def concatenate(parts: list["Outcome"]) -> "Outcome":
@@ -117,12 +117,12 @@ class RolloutEngine:
     def goal_angles(self, goals_m) -> np.ndarray:
         return np.array([self.arm.inverse_kinematics(g) for g in np.atleast_2d(goals_m)])
 
-    def run(self, batch: Batch, *, with_cost_to_go: bool = False) -> Outcome:
+    def run(self, batch: Batch, *, with_violations: bool = False) -> Outcome:
         """All rollouts of ``batch``, ``bank_size`` at a time."""
         parts = []
         for start in range(0, len(batch), self.bank_size):
             part = batch.take(slice(start, start + self.bank_size))
-            parts.append(self._run_contained(part, with_cost_to_go))
+            parts.append(self._run_contained(part, with_violations))
         return Outcome.concatenate(parts)
 
     def run_log(self, batch: Batch) -> RolloutLog:
@@ -146,19 +146,19 @@ class RolloutEngine:
         fine = run(self.time_step)
         return fine.extrapolated_with(run(2 * self.time_step)) if self.richardson else fine
 
-    def _run_contained(self, batch: Batch, with_cost_to_go: bool) -> Outcome:
+    def _run_contained(self, batch: Batch, with_violations: bool) -> Outcome:
         bad = ~(np.isfinite(batch.f1).all(axis=(1, 2)) & np.isfinite(batch.f2).all(axis=(1, 2)))
         if bad.any():  # never hand NaN weights to Drake: they cannot produce a rollout
-            out = self._failed(len(batch), with_cost_to_go)
+            out = self._failed(len(batch), with_violations)
             good = np.flatnonzero(~bad)
             if good.size:
-                sub = self._run_contained(batch.take(good), with_cost_to_go)
+                sub = self._run_contained(batch.take(good), with_violations)
                 _assign(out, good, sub)
             return out
         n_arms = self.bank_size if len(batch) > 1 else 1
         try:
             log = self._simulate(batch, n_arms)
-            out = self._outcome(log, batch, with_cost_to_go)
+            out = self._outcome(log, batch, with_violations)
             diverged = ~np.isfinite(out.error_m) | ~np.isfinite(out.hold_error_m)
         except RuntimeError:
             diverged = np.ones(len(batch), dtype=bool)
@@ -166,24 +166,24 @@ class RolloutEngine:
         if out is not None and not diverged.any():
             return out
         if len(batch) == 1:
-            return self._failed(1, with_cost_to_go)
+            return self._failed(1, with_violations)
         # Split to isolate the divergent rollout(s); the others keep their results.
         half = len(batch) // 2
         return Outcome.concatenate([
-            self._run_contained(batch.take(slice(0, half)), with_cost_to_go),
-            self._run_contained(batch.take(slice(half, None)), with_cost_to_go)])
+            self._run_contained(batch.take(slice(0, half)), with_violations),
+            self._run_contained(batch.take(slice(half, None)), with_violations)])
 
-    def _failed(self, n: int, with_cost_to_go: bool) -> Outcome:
+    def _failed(self, n: int, with_violations: bool) -> Outcome:
         inf = np.full(n, np.inf)
-        steps = self._n_cost_steps() if with_cost_to_go else None
+        steps = self._n_samples() if with_violations else None
         return Outcome(np.full((n, 2), np.nan), np.full((n, 2), np.nan), inf.copy(), inf.copy(),
                        inf.copy(), inf.copy(), np.zeros(n, dtype=bool),
                        np.full((n, steps), np.inf) if steps else None)
 
-    def _n_cost_steps(self) -> int:
+    def _n_samples(self) -> int:
         return int(round(self.simulated_s / self.sample_period_s)) + 1
 
-    def _outcome(self, log: RolloutLog, batch: Batch, with_cost_to_go: bool) -> Outcome:
+    def _outcome(self, log: RolloutLog, batch: Batch, with_violations: bool) -> Outcome:
         b = len(batch)
         T = self.config.duration_s
         drive = log.drive[:, :b]
@@ -195,21 +195,12 @@ class RolloutEngine:
         hold_error = np.linalg.norm(ee_hold - batch.goals_m, axis=-1)
         in_hold = (log.t >= T - 1e-9) & (log.t <= T + self.hold_s + 1e-9)
         violation = self.arm.limit_violation_rad(drive)  # (n_samples, b)
-        cost_to_go = None
-        if with_cost_to_go:
-            # running cost: joint-limit violation (rad^2 s, heavily weighted, see tasks.py);
-            # the terminal cost is added by the task
-            r = 1e6 * violation**2 * log_dt(log)
-            cost_to_go = np.cumsum(r[::-1], axis=0)[::-1].T.copy()
         return Outcome(
             final_position_m=ee[i_T], hold_position_m=ee_hold, error_m=dist[i_T],
             hold_error_m=hold_error, settle_error_m=dist[in_hold].mean(axis=0),
             joint_limit_violation_rad=violation.max(axis=0),
-            ok=np.isfinite(dist).all(axis=0) & np.isfinite(hold_error), cost_to_go=cost_to_go)
-
-
-def log_dt(log: RolloutLog) -> float:
-    return float(log.t[1] - log.t[0]) if log.t.size > 1 else 0.0
+            ok=np.isfinite(dist).all(axis=0) & np.isfinite(hold_error),
+            violation_rad=violation.T.copy() if with_violations else None)
 
 
 def _assign(out: Outcome, idx, sub: Outcome) -> None:
@@ -228,10 +219,10 @@ def _init_worker(kwargs: dict) -> None:
     _WORKER.kwargs = kwargs
 
 
-def _run_in_worker(batch: Batch, with_cost_to_go: bool, kwargs: dict) -> Outcome:
+def _run_in_worker(batch: Batch, with_violations: bool, kwargs: dict) -> Outcome:
     if getattr(_WORKER, "kwargs", None) != kwargs:  # any Executor works: build on first use
         _init_worker(kwargs)
-    return _WORKER.engine.run(batch, with_cost_to_go=with_cost_to_go)
+    return _WORKER.engine.run(batch, with_violations=with_violations)
 
 
 def default_workers() -> int:
@@ -262,14 +253,14 @@ class ParallelEngine:
     def bank_size(self) -> int:
         return self.local.bank_size
 
-    def run(self, batch: Batch, *, with_cost_to_go: bool = False) -> Outcome:
+    def run(self, batch: Batch, *, with_violations: bool = False) -> Outcome:
         if self.executor is None or len(batch) <= self.bank_size:
-            return self.local.run(batch, with_cost_to_go=with_cost_to_go)
+            return self.local.run(batch, with_violations=with_violations)
         # Chunks of whole banks, spread evenly over the workers.
         n_chunks = max(self.workers, int(np.ceil(len(batch) / self.bank_size)))
         bounds = np.linspace(0, len(batch), n_chunks + 1).astype(int)
         chunks = [batch.take(slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        futures = [self.executor.submit(_run_in_worker, c, with_cost_to_go, self.engine_kwargs)
+        futures = [self.executor.submit(_run_in_worker, c, with_violations, self.engine_kwargs)
                    for c in chunks]
         return Outcome.concatenate([f.result() for f in futures])
 

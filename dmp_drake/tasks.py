@@ -34,6 +34,7 @@ MM = 1e3
 
 
 VIOLATION_COST_PER_RAD = 1e4
+RUNNING_VIOLATION_COST = 1e6  # per rad^2 s
 
 
 def terminal_cost_mm(outcome: Outcome) -> np.ndarray:
@@ -92,7 +93,9 @@ class CostSampling:
 
     def cost_to_go(self, outcome: Outcome) -> np.ndarray:
         """S_i of every rollout at the sampled steps: terminal + remaining running cost."""
-        return outcome.cost_to_go[:, self.indices] + terminal_cost_mm(outcome)[:, None]
+        running = RUNNING_VIOLATION_COST * outcome.violation_rad**2 * self.sample_period_s
+        remaining = np.cumsum(running[:, ::-1], axis=1)[:, ::-1]
+        return remaining[:, self.indices] + terminal_cost_mm(outcome)[:, None]
 
 
 @dataclass

@@ -98,7 +98,7 @@ def run_lockstep(jobs: list[Job], engine, updates: int, *, desc: str, start_upda
             thetas = [np.concatenate([c, j.pi2.theta[None]]) for c, j in zip(cands, jobs)]
             batches = [j.task.batch(t) for j, t in zip(jobs, thetas)]
             sizes = [len(b) for b in batches]
-            outcome = engine.run(_concat_batches(batches), with_cost_to_go=True)
+            outcome = engine.run(_concat_batches(batches), with_violations=True)
             offset = 0
             for j, c, t, size in zip(jobs, cands, thetas, sizes):
                 part = _slice_outcome(outcome, offset, offset + size)
