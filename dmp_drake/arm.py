@@ -132,10 +132,6 @@ class ArmModel:
                 break
         return theta
 
-    def compensating_gear_angles(self, theta_rad, load_kg: float) -> np.ndarray:
-        """Gear angles q* holding the drive side at ``theta_rad``: q* = theta + G(theta)/k."""
-        return np.asarray(theta_rad) + self.gravity_torque(theta_rad, load_kg) / np.array(self.stiffness)
-
 
 def _series_springs(plant: MultibodyPlant, instance) -> dict[str, RevoluteSpring]:
     """The RevoluteSprings Drake made from the model's <spring_stiffness>, by joint name."""

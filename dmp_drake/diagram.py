@@ -42,10 +42,6 @@ class RolloutLog:
     drive: np.ndarray
     drive_velocity: np.ndarray
 
-    def arm(self, i: int) -> "RolloutLog":
-        return RolloutLog(self.t, *(a[:, i:i + 1] for a in (self.gear, self.gear_velocity,
-                                                            self.drive, self.drive_velocity)))
-
     def index_at(self, t_s: float) -> int:
         """Index of the sample at ``t_s`` (which must lie on the sample grid)."""
         i = int(np.argmin(np.abs(self.t - t_s)))
@@ -95,6 +91,7 @@ class RolloutDiagram:
     arm: ArmModel
     simulator: Simulator | None = None
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
+    _loads: list = field(default=None, repr=False)  # the load body of each arm
 
     def __post_init__(self):
         self.simulator = Simulator(self.diagram)
@@ -106,6 +103,7 @@ class RolloutDiagram:
         for inst in self.instances:
             order.append([self.plant.GetJointByName(n, inst).position_start() for n in JOINTS])
         self._order = np.array(order)
+        self._loads = [self.plant.GetBodyByName(LOAD_BODY, inst) for inst in self.instances]
 
     def set_accuracy(self, accuracy: float, integrator: str = "radau3") -> None:
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
@@ -133,8 +131,8 @@ class RolloutDiagram:
         self.mixer.set_coefficients(mix_ctx, [1.0])
         plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
         loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
-        for inst, m in zip(self.instances, loads):
-            self.plant.GetBodyByName(LOAD_BODY, inst).SetMass(plant_ctx, float(m))
+        for body, m in zip(self._loads, loads):
+            body.SetMass(plant_ctx, float(m))
         q0 = np.empty(self.plant.num_positions())
         q0[self._order.ravel()] = start
         self.plant.SetPositions(plant_ctx, q0)
@@ -162,15 +160,16 @@ class RolloutDiagram:
 
 
 def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
-                  time_step: float | None = DEFAULT_TIME_STEP_S, node_weights=None,
-                  coefficients=None, meshcat=None, log_period_s: float | None = None,
+                  time_step: float | None = DEFAULT_TIME_STEP_S, meshcat=None,
+                  log_period_s: float | None = None,
                   enforce_joint_limits: bool = False) -> RolloutDiagram:
     """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` compliant arms.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
     a number gives a discrete SAP plant and discrete DMP updates of the same period.
-    ``node_weights`` (K, 2 n_arms, M) and ``coefficients`` (K,) preload the Mixer (default: one
-    node of zeros). ``meshcat`` adds a MeshcatVisualizer. Gear and drive states are logged every
+    The Mixer holds one node: ``RolloutDiagram.run`` takes each arm's f2 already mixed (the
+    mixture of K nodes is the f2 of the mixed weights; a K-node Mixer is wired by hand in
+    ``notebooks/compose_dmp.ipynb``). ``meshcat`` adds a MeshcatVisualizer. Gear and drive states are logged every
     ``log_period_s`` (default: the time step, or 5 ms for continuous runs).
 
     Joint limits are declared in the model file but, by default, *not* enforced by the plant:
@@ -193,10 +192,8 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     dmp = builder.AddNamedSystem("dmp", DmpSystem(
         start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z, beta_z=config.beta_z,
         centers=f1_c, widths=f1_h, time_step=time_step))
-    if node_weights is None:
-        node_weights = np.zeros((1, n, f2_c.size))
-    mixer = builder.AddNamedSystem("mixer", Mixer(node_weights=node_weights, centers=f2_c,
-                                                  widths=f2_h, coefficients=coefficients))
+    mixer = builder.AddNamedSystem("mixer", Mixer(node_weights=np.zeros((1, n, f2_c.size)),
+                                                  centers=f2_c, widths=f2_h))
     builder.Connect(canonical.phase_output, dmp.phase_input)
     builder.Connect(canonical.phase_output, mixer.phase_input)
     builder.Connect(mixer.f2_output, dmp.f2_input)

@@ -256,7 +256,6 @@ class Mixer(LeafSystem):
             raise ValueError(f"a Mixer needs at least one node of f2 weights shaped "
                              f"(K, ndof, M); got shape {np.shape(node_weights)}")
         self.n_nodes, self.ndof, m = w.shape
-        _as_weights(w[0], self.ndof, centers.size, "f2")
         if m != centers.size:
             raise ValueError(f"f2 weights have {m} columns but the basis has {centers.size}")
         if not np.all(np.isfinite(w)):

@@ -21,6 +21,7 @@ probability 0 in the PI2 update.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,20 +56,22 @@ def static_f2(arm: ArmModel, config: DmpConfig, goal_m, load_kg: float) -> np.nd
     return np.repeat(value[:, None], config.n_f2, axis=1)
 
 
-_GRAVITY_PLANT = None
-
-
 def gravity_torque_from_drake(theta, load_kg: float) -> np.ndarray:
     """-tau_g(theta) from Drake's MultibodyPlant (the torque the springs must supply)."""
-    global _GRAVITY_PLANT
-    if _GRAVITY_PLANT is None:
-        from .diagram import build_diagram
-        rd = build_diagram(1)
-        _GRAVITY_PLANT = (rd.plant, rd.plant.CreateDefaultContext())
-    plant, ctx = _GRAVITY_PLANT
+    plant, ctx = _gravity_plant()
     plant.GetBodyByName("load").SetMass(ctx, float(load_kg))
     plant.SetPositions(ctx, np.asarray(theta, dtype=float))
     return -plant.CalcGravityGeneralizedForces(ctx)
+
+
+@functools.lru_cache(maxsize=1)
+def _gravity_plant():
+    from pydrake.multibody.plant import MultibodyPlant
+    from .diagram import add_compliant_arms
+    plant = MultibodyPlant(0.0)
+    add_compliant_arms(plant)
+    plant.Finalize()
+    return plant, plant.CreateDefaultContext()
 
 
 @dataclass
