@@ -1,0 +1,218 @@
+"""The optimiser interface: each optimiser finds a known optimum, checkpoints round-trip through
+JSON + npz (no pickle) and resume bit-identically, and Pi2Optimizer is the raw Pi2 bit for bit."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dmp_drake.optimizers import (OPTIMIZERS, CmaesOptimizer, Optimizer, OptimizerError,
+                                  PiBBOptimizer, Pi2Optimizer, join_state, make_optimizer,
+                                  split_state)
+from dmp_drake.pi2 import Pi2
+
+THETA_STAR = np.array([[1.0, -2.0, 0.5], [3.0, 0.0, -1.0]])
+N_STEPS = 30
+SETTINGS = dict(noise_std=1.0, noise_decay=0.98, n_rollouts=10, n_reuse=5, h=10.0,
+                time_weighting="remaining")
+
+
+def _features():
+    """Three normalised Gaussians over 30 time steps, like a DMP's basis activations."""
+    t = np.linspace(0.0, 1.0, N_STEPS)
+    psi = np.exp(-(t[:, None] - np.array([0.0, 0.5, 1.0])) ** 2 / (2 * 0.2**2))
+    return psi / psi.sum(axis=1, keepdims=True)
+
+
+FEATURES = _features()
+
+
+def quadratic_cost_to_go(candidates):
+    """r_i = |(theta - theta*) g_i|^2 per time step; S_i = sum_{j >= i} r_j. Optimum theta*.
+
+    (With constant features ``ones`` PI2's projection onto g_i could only move the mean of each
+    row of theta, so a time-varying basis is the fair test for all three optimisers.)
+    """
+    err = np.einsum("kdb,ib->kid", np.asarray(candidates) - THETA_STAR, FEATURES)
+    r = (err**2).sum(axis=-1)  # (k, n_steps)
+    return np.cumsum(r[:, ::-1], axis=1)[:, ::-1]
+
+
+def _make(name, seed=0, **kw):
+    return make_optimizer(name, np.zeros_like(THETA_STAR), FEATURES, seed=seed,
+                          **{**SETTINGS, **kw})
+
+
+def _run(opt, updates, cost=quadratic_cost_to_go):
+    sampled = []
+    for _ in range(updates):
+        c = opt.sample()
+        sampled.append(c)
+        opt.update(c, cost(c))
+    return sampled
+
+
+def _through_disk(state, tmp_path):
+    """What a checkpoint writer does: arrays to npz without pickle, the rest to strict JSON."""
+    arrays, rest = split_state(state)
+    text = json.dumps(rest, allow_nan=False)
+    np.savez(tmp_path / "state.npz", **arrays)
+    with np.load(tmp_path / "state.npz", allow_pickle=False) as f:
+        return join_state(f, json.loads(text))
+
+
+def test_factory_names_and_types():
+    assert isinstance(_make("pi2"), Pi2Optimizer) and not isinstance(_make("pi2"), PiBBOptimizer)
+    assert isinstance(_make("pibb"), PiBBOptimizer) and _make("pibb").pi2.episodic
+    assert isinstance(_make("cmaes"), CmaesOptimizer)
+    assert all(isinstance(_make(n), Optimizer) for n in OPTIMIZERS)
+    with pytest.raises(OptimizerError, match="unknown optimiser 'cem'"):
+        _make("cem")
+    with pytest.raises(OptimizerError, match="n_reuse"):
+        _make("pi2", n_reuse=10)
+
+
+@pytest.mark.parametrize("name", ["pi2", "pibb"])
+def test_pi2_family_reaches_the_optimum(name):
+    opt = _make(name)
+    _run(opt, 300)
+    # Reward-weighted averaging of samples cannot place the mean much finer than the noise it
+    # samples with: sigma after 300 updates is 0.98**300 = 2.3e-3 (from a start 3.0 away).
+    # Over seeds 0-9 the largest error was 1.4e-3 (PI2) and 1.9e-3 (PI^BB); allow 2 sigma.
+    assert opt.sigma == pytest.approx(0.98**300)
+    assert np.abs(opt.theta - THETA_STAR).max() < 2 * opt.sigma
+
+
+def test_cmaes_reaches_the_optimum():
+    opt = _make("cmaes")
+    _run(opt, 150)
+    # CMA-ES converges linearly on a quadratic: after 150 updates its step size is ~1e-6 and
+    # the mean is within a few step sizes (seeds 0-9: at most 5.5e-7). 1e-4 leaves a margin.
+    assert opt.sigma < 1e-4
+    assert np.abs(opt.theta - THETA_STAR).max() < 1e-4
+
+
+def test_pi2_optimizer_is_raw_pi2_bit_for_bit():
+    for episodic, name in ((False, "pi2"), (True, "pibb")):
+        raw = Pi2(np.zeros_like(THETA_STAR), FEATURES, noise_std=1.0, noise_decay=0.98,
+                  n_rollouts=10, n_reuse=5, h=10.0, time_weighting="remaining",
+                  episodic=episodic, seed=3)
+        opt = _make(name, seed=3)
+        for u in range(40):
+            a, b = raw.sample(), opt.sample()
+            assert np.array_equal(a, b)
+            cost = quadratic_cost_to_go(a)
+            if u % 7 == 3:  # a diverged rollout now and then
+                cost[1] = np.inf
+            raw.update(a, cost)
+            opt.update(b, cost)
+            assert np.array_equal(raw.theta, opt.theta)
+        assert opt.updates == raw.updates == 40
+
+
+@pytest.mark.parametrize("name", OPTIMIZERS)
+def test_state_round_trips_and_resumes_bit_identically(name, tmp_path):
+    straight = _make(name, seed=5)
+    sampled_straight = _run(straight, 40)
+
+    first = _make(name, seed=5)
+    sampled = _run(first, 20)
+    state = _through_disk(first.state_dict(), tmp_path)
+    assert state["optimizer"] == name
+    resumed = _make(name, seed=5)  # a fresh process: constructed with the same settings
+    resumed.load_state_dict(state)
+    assert resumed.updates == 20
+    sampled += _run(resumed, 20)
+
+    assert all(np.array_equal(a, b) for a, b in zip(sampled, sampled_straight))
+    assert np.array_equal(resumed.theta, straight.theta)
+    assert resumed.sigma == straight.sigma
+    assert resumed.state_dict().keys() == straight.state_dict().keys()
+
+
+@pytest.mark.parametrize("name", OPTIMIZERS)
+def test_fresh_state_round_trips(name, tmp_path):
+    """Before any update (nothing kept, no costs told) the state is still JSON + arrays."""
+    opt = _make(name, seed=2)
+    other = _make(name, seed=2)
+    other.load_state_dict(_through_disk(opt.state_dict(), tmp_path))
+    assert np.array_equal(other.sample(), opt.sample())
+
+
+def test_rng_state_survives_strict_json(tmp_path):
+    state = _make("pi2", seed=2**63 + 12345).state_dict()
+    _, rest = split_state(state)
+    assert all(isinstance(rest[k], str) for k in ("rng_state", "rng_inc"))
+    assert int(rest["rng_state"]) > 2**64  # the reason they are strings
+    back = _through_disk(state, tmp_path)
+    opt = _make("pi2", seed=0)
+    opt.load_state_dict(back)
+    assert np.array_equal(opt.sample(), _make("pi2", seed=2**63 + 12345).sample())
+
+
+def test_state_of_another_optimizer_or_shape_is_refused():
+    with pytest.raises(OptimizerError, match="'pi2', not 'pibb'"):
+        _make("pibb").load_state_dict(_make("pi2").state_dict())
+    with pytest.raises(OptimizerError, match="shape"):
+        wide = make_optimizer("pi2", np.zeros((2, 4)), np.ones((5, 4)), seed=0, **SETTINGS)
+        _make("pi2").load_state_dict(wide.state_dict())
+    cma_state = _make("cmaes", seed=1).state_dict()
+    with pytest.raises(OptimizerError, match="seed"):
+        _make("cmaes", seed=2).load_state_dict(cma_state)
+
+
+def test_cmaes_replay_is_checked():
+    opt = _make("cmaes", seed=1)
+    _run(opt, 5)
+    state = opt.state_dict()
+    state["theta"] = state["theta"] + 1e-12  # as if another cma version had drifted
+    with pytest.raises(OptimizerError, match="replay did not reproduce"):
+        _make("cmaes", seed=1).load_state_dict(state)
+
+
+def test_cmaes_infinite_costs_are_ranked_last_and_finite():
+    assert np.array_equal(CmaesOptimizer.finite_costs([1.0, np.inf, -3.0, np.nan]),
+                          [1.0, 1e12, -3.0, 1e12])
+    assert CmaesOptimizer.finite_costs([np.inf, np.inf]).tolist() == [1e12, 1e12]
+    assert CmaesOptimizer.finite_costs([5e12, np.inf])[1] == 5e13
+
+    def diverging(c):
+        s = quadratic_cost_to_go(c)
+        s[::3] = np.inf  # every third rollout diverges
+        return s
+    opt = _make("cmaes", seed=4)
+    _run(opt, 150, diverging)
+    assert np.isfinite(opt.theta).all()
+    assert np.abs(opt.theta - THETA_STAR).max() < 1e-3
+
+
+def test_cmaes_leaves_numpys_global_generator_alone():
+    np.random.seed(0)
+    before = np.random.get_state()[1].copy()
+    a = _make("cmaes", seed=3)
+    _run(a, 3)
+    assert np.array_equal(np.random.get_state()[1], before)
+    np.random.seed(99)  # and does not depend on it
+    b = _make("cmaes", seed=3)
+    _run(b, 3)
+    assert np.array_equal(a.theta, b.theta)
+
+
+def test_cmaes_must_be_told_its_own_candidates():
+    opt = _make("cmaes")
+    c = opt.sample()
+    assert np.array_equal(opt.sample(), c)  # asking again before telling: the same candidates
+    with pytest.raises(OptimizerError, match="exactly the candidates"):
+        opt.update(c + 1.0, quadratic_cost_to_go(c))
+    with pytest.raises(OptimizerError, match="without a preceding sample"):
+        opt.update(c, quadratic_cost_to_go(c))
+        opt.update(c, quadratic_cost_to_go(c))
+
+
+def test_split_state_refuses_what_json_or_npz_cannot_hold():
+    with pytest.raises(OptimizerError, match="not finite"):
+        split_state({"x": float("inf")})
+    with pytest.raises(OptimizerError, match="object array"):
+        split_state({"x": np.array([None])})
+    with pytest.raises(OptimizerError, match="type NoneType"):
+        split_state({"x": None})
