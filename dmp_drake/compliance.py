@@ -1,0 +1,688 @@
+"""Compliance, measured (draft)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tempfile
+from dataclasses import asdict, dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import AddContactMaterial, Capsule, Cylinder, ProximityProperties, Sphere
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, MultibodyPlant,
+                                     MultibodyPlantConfig)
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus, LeafSystem)
+from pydrake.systems.primitives import LogVectorOutput, MatrixGain, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from .systems import CanonicalSystem, DmpSystem, Mixer
+
+JOINTS = ("joint1", "joint2")
+LOAD_BODY = "load"
+EE_FRAME = "end_effector"
+GRAVITY_M_S2 = 9.81
+#: point stiffness of the (metal) arm geometry; in series with the obstacle: 1e9 N/m changes
+#: the combined 4e4 N/m by 0.004 %
+ARM_POINT_STIFFNESS_N_PER_M = 1.0e9
+START_RAD = np.array([-np.pi / 2, 0.0])
+CONTROLLERS = ("passive", "stiff", "active_1khz", "active_100hz", "active_100hz_delay")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    goal_m: tuple = (0.45, 0.0)
+    load_kg: float = 0.45
+    hold_s: float = 1.0
+    load_radius_m: float = 0.02
+    obstacle_radius_m: float = 0.04
+    impact_obstacle_length_m: float = 0.30
+    static_obstacle_length_m: float = 0.60
+    impact_obstacle_xy_m: tuple = (0.31, -0.47)
+    static_obstacle_xy_m: tuple = (0.50, -0.05)
+    obstacle_stiffness_n_per_m: float = 4.0e4
+    relaxation_time_s: float = 1.0e-3
+    friction: float = 0.3
+    rigid_rotor_inertia_kg_m2: float = 0.01
+    servo_bandwidth_hz: float = 15.0
+    servo_damping_ratio: float = 1.0
+    spring_k: float = 10.0
+    spring_c: float = 6.0
+
+
+def _models_dir() -> Path:
+    return Path(str(resources.files("dmp_drake.models")))
+
+
+def arm_sdf_text(*, rigid: bool, rotor_inertia_kg_m2: float | None = None) -> str:
+    """models/arm.sdf, as text; ``rigid`` drops the series spring and damper."""
+    text = (_models_dir() / "arm.sdf").read_text()
+    if rigid:
+        text = re.sub(r"<damping>[^<]*</damping>", "", text)
+        text = re.sub(r"<spring_reference>[^<]*</spring_reference>", "", text)
+        text = re.sub(r"<spring_stiffness>[^<]*</spring_stiffness>", "", text)
+    if rotor_inertia_kg_m2 is not None:
+        text = re.sub(r"<drake:rotor_inertia>[^<]*</drake:rotor_inertia>",
+                      f"<drake:rotor_inertia>{rotor_inertia_kg_m2!r}</drake:rotor_inertia>", text)
+    return text
+
+
+def _plant_config(time_step_s: float) -> MultibodyPlantConfig:
+    return MultibodyPlantConfig(time_step=time_step_s, discrete_contact_approximation="sap",
+                                contact_model="point", use_sampled_output_ports=False)
+
+
+def _parse_arm(plant, *, rigid: bool, rotor_inertia_kg_m2: float | None = None):
+    parser = Parser(plant)
+    parser.package_map().Add("dmp_drake", str(_models_dir()))
+    (instance,) = parser.AddModelsFromString(
+        arm_sdf_text(rigid=rigid, rotor_inertia_kg_m2=rotor_inertia_kg_m2), "sdf")
+    for name in JOINTS:
+        plant.GetJointByName(name, instance).set_position_limits([-np.inf], [np.inf])
+    plant.mutable_gravity_field().set_gravity_vector([0.0, -GRAVITY_M_S2, 0.0])
+    return instance
+
+
+def _rigid_props(friction: float) -> ProximityProperties:
+    props = ProximityProperties()
+    AddContactMaterial(point_stiffness=ARM_POINT_STIFFNESS_N_PER_M, friction=CoulombFriction(friction, friction),
+                       properties=props)
+    props.AddProperty("material", "relaxation_time", 0.0)
+    return props
+
+
+def _add_arm_collision(plant, instance, s: Scenario) -> None:
+    props = _rigid_props(s.friction)
+    along_x = RotationMatrix.MakeYRotation(np.pi / 2)
+    for link, length, radius in (("link1", 0.265, 0.012), ("link2", 0.275, 0.010)):
+        body = plant.GetBodyByName(link, instance)
+        plant.RegisterCollisionGeometry(body, RigidTransform(along_x, [length / 2, 0, 0]),
+                                        Capsule(radius, length), f"{link}_collision", props)
+    plant.RegisterCollisionGeometry(plant.GetBodyByName(LOAD_BODY, instance), RigidTransform(),
+                                    Sphere(s.load_radius_m), "load_collision", props)
+
+
+def _add_obstacle(plant, s: Scenario, xy, length) -> None:
+    props = ProximityProperties()
+    AddContactMaterial(point_stiffness=s.obstacle_stiffness_n_per_m,
+                       friction=CoulombFriction(s.friction, s.friction), properties=props)
+    props.AddProperty("material", "relaxation_time", s.relaxation_time_s)
+    along_y = RotationMatrix.MakeXRotation(np.pi / 2)
+    X = RigidTransform(along_y, [xy[0], xy[1], 0.0])
+    plant.RegisterCollisionGeometry(plant.world_body(), X,
+                                    Cylinder(s.obstacle_radius_m, length),
+                                    "obstacle", props)
+    plant.RegisterVisualGeometry(plant.world_body(), X,
+                                 Cylinder(s.obstacle_radius_m, length),
+                                 "obstacle_visual", np.array([0.9, 0.7, 0.6, 1.0]))
+
+
+class ArmKinematics:
+    """A bare, continuous plant of the arm (no geometry) for kinematics, gravity and inertia."""
+
+    def __init__(self, *, load_kg: float, rigid: bool = True, rotor_inertia_kg_m2=None):
+        self.plant = MultibodyPlant(0.0)
+        self.instance = _parse_arm(self.plant, rigid=rigid, rotor_inertia_kg_m2=rotor_inertia_kg_m2)
+        self.plant.Finalize()
+        self.context = self.plant.CreateDefaultContext()
+        self.plant.GetBodyByName(LOAD_BODY, self.instance).SetMass(self.context, load_kg)
+        self.ee = self.plant.GetFrameByName(EE_FRAME, self.instance)
+        self.load_body = self.plant.GetBodyByName(LOAD_BODY, self.instance)
+        self.world = self.plant.world_frame()
+
+    def _set(self, theta, v=None):
+        self.plant.SetPositions(self.context, np.asarray(theta, dtype=float))
+        if v is not None:
+            self.plant.SetVelocities(self.context, np.asarray(v, dtype=float))
+
+    def position(self, theta, frame=None, point=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """World (x, y) of ``point`` fixed in ``frame`` (default: the end effector)."""
+        self._set(theta)
+        p = self.plant.CalcPointsPositions(self.context, frame or self.ee,
+                                           np.reshape(point, (3, 1)), self.world)
+        return p[:2, 0].copy()
+
+    def positions(self, thetas) -> np.ndarray:
+        return np.array([self.position(th) for th in np.asarray(thetas)])
+
+    def jacobian(self, theta, frame=None, point=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """2 x 2 translational Jacobian (x, y rows) of a point fixed in ``frame``."""
+        from pydrake.multibody.tree import JacobianWrtVariable
+        self._set(theta)
+        J = self.plant.CalcJacobianTranslationalVelocity(
+            self.context, JacobianWrtVariable.kV, frame or self.ee, np.asarray(point, float),
+            self.world, self.world)
+        return J[:2].copy()
+
+    def gravity_torque(self, theta) -> np.ndarray:
+        """Torque G(theta) that holds the arm against gravity (= -tau_g from Drake)."""
+        self._set(theta)
+        return -self.plant.CalcGravityGeneralizedForces(self.context)
+
+    def mass_matrix(self, theta) -> np.ndarray:
+        self._set(theta)
+        return self.plant.CalcMassMatrix(self.context)
+
+    def inverse_kinematics(self, goal_m, guess=(-0.5, 1.5)) -> np.ndarray:
+        """Numeric IK (Newton on Drake's kinematics), elbow-down branch theta2 in [0, 3 pi / 4]."""
+        goal = np.asarray(goal_m, dtype=float)
+        theta = np.array(guess, dtype=float)
+        for _ in range(100):
+            r = self.position(theta) - goal
+            if np.linalg.norm(r) < 1e-13:
+                break
+            theta = theta - np.linalg.lstsq(self.jacobian(theta), r, rcond=None)[0]
+        if np.linalg.norm(self.position(theta) - goal) > 1e-9 or not 0 <= theta[1] <= 0.75 * np.pi:
+            raise ValueError(f"goal {tuple(goal)} m is unreachable on the elbow-down branch")
+        theta[0] = (theta[0] + np.pi) % (2 * np.pi) - np.pi
+        return theta
+
+
+def _add_dmp(builder, weights, goal_rad, goal_m, load_kg, h):
+    cfg = weights.config
+    (c1, w1), (c2, w2) = cfg.f1_basis(), cfg.f2_basis()
+    canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
+        tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=h))
+    dmp = builder.AddNamedSystem("dmp", DmpSystem(
+        start=START_RAD, goal=goal_rad, tau=cfg.tau, alpha_z=cfg.alpha_z, beta_z=cfg.beta_z,
+        centers=c1, widths=w1, weights=weights.f1, time_step=h))
+    mixer = builder.AddNamedSystem("mixer", Mixer(
+        node_weights=weights.mixed_f2(goal_m, load_kg), centers=c2, widths=w2, coefficients=[1.0]))
+    builder.Connect(canonical.GetOutputPort("phase"), dmp.GetInputPort("phase"))
+    builder.Connect(canonical.GetOutputPort("phase"), mixer.GetInputPort("phase"))
+    builder.Connect(mixer.GetOutputPort("f2"), dmp.GetInputPort("f2"))
+    return dmp.GetOutputPort("desired_state")
+
+
+class ImpedanceController(LeafSystem):
+    """Discrete joint impedance controller (zero-order hold), optionally one period late.
+
+    tau_k = k (q(t_k) - theta(t_k)) + c (dq(t_k) - dtheta(t_k))           (the rendered spring)
+            + G(theta(t_k)) - G(theta_a(t_k))                              (gravity, model-based)
+            + (J_r - J_a) ddtheta_a(t_k)                                   (extra rotor inertia)
+
+    Inputs: ``state`` (theta, dtheta) of the plant, ``gear_state`` (q, dq) of the DMP.
+    Output: ``torque``, held constant over [t_k, t_k + P) (or [t_{k+1}, t_{k+1} + P) with
+    ``delay_periods=1``). The update fires half a plant step before each t_k: a discrete Drake
+    plant already exposes x(t_k) then, so the torque that the plant step at t_k uses is computed
+    from x(t_k) -- an exact sample-and-hold, with no hidden extra delay.
+    """
+
+    def __init__(self, *, period_s, plant_step_s, delay_periods, k, c, model: ArmKinematics,
+                 ref_t, ref_gravity, ref_accel, extra_inertia):
+        super().__init__()
+        ratio = period_s / plant_step_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"controller period {period_s} s must be a multiple of the plant "
+                             f"step {plant_step_s} s")
+        if delay_periods not in (0, 1):
+            raise ValueError("delay_periods must be 0 or 1")
+        self.period, self.h, self.delay = period_s, plant_step_s, delay_periods
+        self.k, self.c = np.asarray(k, float), np.asarray(c, float)
+        self.model = model
+        self.ref_t, self.ref_g, self.ref_a = ref_t, ref_gravity, ref_accel
+        self.extra_inertia = np.asarray(extra_inertia, float)
+        self.state_input = self.DeclareVectorInputPort("state", 4)
+        self.gear_input = self.DeclareVectorInputPort("gear_state", 4)
+        self.DeclareDiscreteState(4)  # [torque applied now, torque computed, not yet applied]
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, period_s - plant_step_s / 2,
+                                                self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclareVectorOutputPort("torque", 2, self._output,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def torque(self, t_k, x, gear) -> np.ndarray:
+        theta, dtheta, q, dq = x[:2], x[2:], gear[:2], gear[2:]
+        g_ref = np.array([np.interp(t_k, self.ref_t, self.ref_g[:, j]) for j in range(2)])
+        a_ref = np.array([np.interp(t_k, self.ref_t, self.ref_a[:, j]) for j in range(2)])
+        return (self.k * (q - theta) + self.c * (dq - dtheta)
+                + self.model.gravity_torque(theta) - g_ref + self.extra_inertia * a_ref)
+
+    def _initialize(self, context, discrete_state):
+        tau = self.torque(0.0, self.state_input.Eval(context), self.gear_input.Eval(context))
+        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([tau, tau]))
+
+    def _update(self, context, discrete_state):
+        t_k = context.get_time() + self.h / 2
+        tau = self.torque(t_k, self.state_input.Eval(context), self.gear_input.Eval(context))
+        old = context.get_discrete_state(0).get_value()
+        new = np.concatenate([old[2:], tau]) if self.delay else np.concatenate([tau, tau])
+        discrete_state.get_mutable_vector(0).SetFromVector(new)
+
+    def _output(self, context, output):
+        output.SetFromVector(context.get_discrete_state(0).get_value()[:2])
+
+
+class ContactProbe(LeafSystem):
+    """Contact results -> [|F|, F_n, power, px, py, nx, ny, pairs] on the obstacle (world).
+
+    F is the force the arm applies to the obstacle, F_n its component along the contact normal
+    (into the obstacle), power = F_n times the approach speed (-separation speed), p the contact
+    point and n the unit normal into the obstacle (force-weighted over pairs).
+    """
+
+    SIZE = 8
+
+    def __init__(self, plant):
+        super().__init__()
+        self.world = plant.world_body().index()
+        self.DeclareAbstractInputPort("contact_results",
+                                      plant.get_contact_results_output_port().Allocate())
+        self.DeclareVectorOutputPort("contact", self.SIZE, self._calc)
+
+    def _calc(self, context, output):
+        results = self.get_input_port(0).Eval(context)
+        f_total = np.zeros(3)
+        fn = power = 0.0
+        p = np.zeros(3)
+        n = np.zeros(3)
+        pairs = 0
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            a, b = info.bodyA_index(), info.bodyB_index()
+            if self.world not in (a, b):
+                continue
+            pairs += 1
+            nhat_ba = info.point_pair().nhat_BA_W  # from B into A
+            f_on_b = info.contact_force()
+            # force on the obstacle and the normal pointing into the obstacle
+            if b == self.world:
+                f_obs, n_in = f_on_b, -nhat_ba
+            else:
+                f_obs, n_in = -f_on_b, nhat_ba
+            f_n = float(f_obs @ n_in)
+            f_total += f_obs
+            fn += f_n
+            power += f_n * (-info.separation_speed())
+            p += f_n * info.contact_point()
+            n += f_n * n_in
+        if fn > 0:
+            p /= fn
+            n /= np.linalg.norm(n)
+        output.SetFromVector([np.linalg.norm(f_total), fn, power, p[0], p[1], n[0], n[1], pairs])
+
+
+#: name -> (kind, controller period s, delay periods)
+CONTROLLER_SPECS = {
+    "passive": ("passive", None, 0),
+    "stiff": ("stiff", None, 0),
+    "active_1khz": ("active", 1e-3, 0),
+    "active_100hz": ("active", 1e-2, 0),
+    "active_100hz_delay": ("active", 1e-2, 1),
+}
+CASES = ("free", "impact", "static")
+#: a run is stopped (and called diverged) when a joint speed exceeds this
+DIVERGENCE_RAD_S = 100.0
+
+
+@dataclass
+class Reference:
+    """The free-space run of the passive arm: what (b) tracks and (c) feeds forward."""
+
+    t: np.ndarray
+    theta: np.ndarray  # drive side (n, 2)
+    dtheta: np.ndarray
+    accel: np.ndarray
+    gravity: np.ndarray  # G(theta_a(t)), (n, 2)
+    ee: np.ndarray  # drive-side end effector (n, 2)
+
+
+@dataclass
+class Run:
+    controller: str
+    case: str
+    time_step_s: float
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    gear: np.ndarray | None  # (n, 4) [q, dq] for passive / active, else None
+    contact: np.ndarray  # (n, ContactProbe.SIZE)
+    ee: np.ndarray
+    diverged_at_s: float | None
+
+    @property
+    def force(self) -> np.ndarray:
+        return self.contact[:, 0]
+
+
+def servo_gains(s: Scenario, goal_rad) -> tuple[np.ndarray, np.ndarray]:
+    """PD gains of the stiff arm: per joint, M_ii(goal) w^2 and 2 zeta M_ii(goal) w."""
+    kin = ArmKinematics(load_kg=s.load_kg, rigid=True, rotor_inertia_kg_m2=s.rigid_rotor_inertia_kg_m2)
+    m = np.diag(kin.mass_matrix(goal_rad))
+    w = 2 * np.pi * s.servo_bandwidth_hz
+    return m * w * w, 2 * s.servo_damping_ratio * m * w
+
+
+def obstacle_xy(s: Scenario, case: str):
+    return {"free": None, "impact": s.impact_obstacle_xy_m, "static": s.static_obstacle_xy_m}[case]
+
+
+def obstacle_length(s: Scenario, case: str) -> float:
+    return {"impact": s.impact_obstacle_length_m, "static": s.static_obstacle_length_m}[case]
+
+
+def simulate(controller: str, case: str, *, scenario: Scenario, weights, time_step_s: float,
+             reference: Reference | None = None) -> Run:
+    """One run of ``controller`` in ``case`` ("free", "impact", "static"), T + hold seconds."""
+    s, h = scenario, time_step_s
+    kind, period, delay = CONTROLLER_SPECS[controller]
+    if kind != "passive" and reference is None:
+        raise ValueError(f"{controller} needs the passive arm's free-space reference")
+    rigid = kind != "passive"
+    rotor = s.rigid_rotor_inertia_kg_m2 if rigid else None
+    goal_m = np.asarray(s.goal_m, float)
+    kin_passive = ArmKinematics(load_kg=s.load_kg, rigid=False)
+    goal_rad = kin_passive.inverse_kinematics(goal_m)
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(_plant_config(h), builder)
+    instance = _parse_arm(plant, rigid=rigid, rotor_inertia_kg_m2=rotor)
+    _add_arm_collision(plant, instance, s)
+    xy = obstacle_xy(s, case)
+    if xy is not None:
+        _add_obstacle(plant, s, xy, obstacle_length(s, case))
+    if kind == "stiff":
+        kp, kd = servo_gains(s, goal_rad)
+        for j, name in enumerate(JOINTS):
+            plant.GetJointActuatorByName(name, instance).set_controller_gains(
+                PdControllerGains(p=kp[j], d=kd[j]))
+    plant.Finalize()
+
+    gear_port = None
+    if kind in ("passive", "active"):
+        gear_port = _add_dmp(builder, weights, goal_rad, goal_m, s.load_kg, h)
+    if kind == "passive":
+        gain = np.zeros((2, 4))
+        gain[0, 0] = gain[1, 1] = s.spring_k
+        gain[0, 2] = gain[1, 3] = s.spring_c
+        spring = builder.AddNamedSystem("series_elasticity_gear_side", MatrixGain(gain))
+        builder.Connect(gear_port, spring.get_input_port())
+        builder.Connect(spring.get_output_port(), plant.get_actuation_input_port())
+    elif kind == "stiff":
+        ref = reference
+        desired = builder.AddNamedSystem("reference", TrajectorySource(
+            PiecewisePolynomial.CubicHermite(ref.t, ref.theta.T, ref.dtheta.T),
+            output_derivative_order=1))
+        builder.Connect(desired.get_output_port(), plant.get_desired_state_input_port(instance))
+        ff = builder.AddNamedSystem("gravity_feed_forward", TrajectorySource(
+            PiecewisePolynomial.FirstOrderHold(ref.t, ref.gravity.T)))
+        builder.Connect(ff.get_output_port(), plant.get_actuation_input_port())
+    else:
+        ref = reference
+        model = ArmKinematics(load_kg=s.load_kg, rigid=True, rotor_inertia_kg_m2=rotor)
+        passive_rotor = np.diag(kin_passive.mass_matrix(START_RAD) - model.mass_matrix(START_RAD))
+        ctrl = builder.AddNamedSystem("impedance", ImpedanceController(
+            period_s=period, plant_step_s=h, delay_periods=delay, k=[s.spring_k] * 2,
+            c=[s.spring_c] * 2, model=model, ref_t=ref.t, ref_gravity=ref.gravity,
+            ref_accel=ref.accel, extra_inertia=-passive_rotor))
+        builder.Connect(plant.get_state_output_port(instance), ctrl.GetInputPort("state"))
+        builder.Connect(gear_port, ctrl.GetInputPort("gear_state"))
+        builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port())
+
+    probe = builder.AddNamedSystem("contact_probe", ContactProbe(plant))
+    builder.Connect(plant.get_contact_results_output_port(), probe.get_input_port(0))
+    state_log = LogVectorOutput(plant.get_state_output_port(), builder, h)
+    contact_log = LogVectorOutput(probe.get_output_port(0), builder, h)
+    gear_log = LogVectorOutput(gear_port, builder, h) if gear_port is not None else None
+    diagram = builder.Build()
+
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    pc = plant.GetMyMutableContextFromRoot(root)
+    plant.GetBodyByName(LOAD_BODY, instance).SetMass(pc, s.load_kg)
+    plant.SetPositions(pc, START_RAD)
+    plant.SetVelocities(pc, np.zeros(2))
+    diverged = []
+
+    def monitor(context):
+        v = plant.GetVelocities(plant.GetMyContextFromRoot(context))
+        if not np.all(np.isfinite(v)) or np.max(np.abs(v)) > DIVERGENCE_RAD_S:
+            diverged.append(context.get_time())
+            return EventStatus.ReachedTermination(diagram, "diverged")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
+    duration = weights.config.duration_s + s.hold_s
+    try:
+        simulator.AdvanceTo(duration)
+    except RuntimeError as error:  # the contact solver gives up on a diverged state
+        if os.environ.get("DMP_DRAKE_COMPLIANCE_RAISE"):
+            raise
+        diverged.append(root.get_time())
+    sl, cl = state_log.FindLog(root), contact_log.FindLog(root)
+    x = sl.data().T
+    n = min(x.shape[0], cl.data().shape[1])
+    theta = x[:n, :2]
+    kin = ArmKinematics(load_kg=s.load_kg, rigid=rigid, rotor_inertia_kg_m2=rotor)
+    return Run(controller=controller, case=case, time_step_s=h, t=sl.sample_times()[:n].copy(),
+               theta=theta.copy(), dtheta=x[:n, 2:4].copy(),
+               gear=None if gear_log is None else gear_log.FindLog(root).data().T[:n].copy(),
+               contact=cl.data().T[:n].copy(),
+               ee=kin.positions(theta) if np.all(np.isfinite(theta)) else np.full((n, 2), np.nan),
+               diverged_at_s=diverged[0] if diverged else None)
+
+
+def make_reference(run: Run, s: Scenario) -> Reference:
+    """The passive free-space run as the reference of the stiff and active arms."""
+    if run.controller != "passive" or run.case != "free" or run.diverged_at_s is not None:
+        raise ValueError("the reference is the passive arm's free-space run")
+    accel = np.gradient(run.dtheta, run.t, axis=0)
+    kin = ArmKinematics(load_kg=s.load_kg, rigid=True)
+    gravity = np.array([kin.gravity_torque(th) for th in run.theta])
+    return Reference(t=run.t, theta=run.theta, dtheta=run.dtheta, accel=accel, gravity=gravity,
+                     ee=run.ee)
+
+
+# -- measurements ---------------------------------------------------------------------------------
+IMPULSE_WINDOW_S = 0.05
+STATIC_AVERAGE_S = 0.02
+#: a run counts as settled when, over the last half second of the free-space hold, no joint
+#: moves faster than this
+SETTLED_RAD_S = 0.05
+
+
+def _finite(x):
+    """float, or None for NaN / inf / None (strict JSON)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def contact_metrics(run: Run) -> dict:
+    """Peak force, impulse over the first 50 ms of contact, peak power, first contact time."""
+    f = run.force
+    hit = np.flatnonzero(f > 0.0)
+    if hit.size == 0:
+        return dict(peak_contact_force_n=0.0, impulse_first_50ms_ns=0.0, peak_power_w=0.0,
+                    first_contact_s=None)
+    i0 = hit[0]
+    t0 = run.t[i0]
+    window = (run.t >= t0) & (run.t <= t0 + IMPULSE_WINDOW_S + 1e-12)
+    # the logged force at t_n acts over the step [t_n, t_n + h): a left Riemann sum is exact
+    impulse = float(np.sum(f[window][:-1] * np.diff(run.t[window]))) if window.sum() > 1 else 0.0
+    return dict(peak_contact_force_n=float(f.max()), impulse_first_50ms_ns=impulse,
+                peak_power_w=float(max(run.contact[:, 2].max(), 0.0)), first_contact_s=float(t0))
+
+
+def static_force(run: Run) -> float:
+    """Mean contact force over the last 20 ms of the run (T + hold)."""
+    last = run.t >= run.t[-1] - STATIC_AVERAGE_S
+    return float(run.force[last].mean())
+
+
+def free_space_deviation_mm(run: Run, reference: Reference) -> float:
+    n = min(len(run.t), len(reference.t))
+    return float(np.max(np.linalg.norm(run.ee[:n] - reference.ee[:n], axis=1)) * 1e3)
+
+
+def settled(run: Run) -> bool:
+    last = run.t >= run.t[-1] - 0.5
+    return bool(np.all(np.isfinite(run.dtheta)) and np.max(np.abs(run.dtheta[last])) < SETTLED_RAD_S)
+
+
+class ComplianceResult(dict):
+    """The JSON-ready result (a plain dict) plus ``traces``: the force curves for the figure."""
+
+    traces: dict
+
+
+def _rate_criteria(s: Scenario, goal_rad, reference: Reference | None) -> dict:
+    """Why a discrete c = 6 damper is (un)stable: c P / I_min against 2 (no delay) and 1 (delay).
+
+    For a pure inertia I with the damping c applied as a zero-order hold of period P, the
+    velocity obeys v_{k+1} = (1 - c P / I) v_k: stable for c P / I < 2. With one period of
+    delay, v_{k+1} = v_k - (c P / I) v_{k-1}: stable for c P / I < 1. I_min is the smallest
+    eigenvalue of the rigid arm's mass matrix along the free path.
+    """
+    kin = ArmKinematics(load_kg=s.load_kg, rigid=True, rotor_inertia_kg_m2=s.rigid_rotor_inertia_kg_m2)
+    path = reference.theta[:: max(1, len(reference.t) // 200)] if reference is not None else [goal_rad]
+    i_min = min(float(np.linalg.eigvalsh(kin.mass_matrix(th))[0]) for th in path)
+    out = {"smallest_mass_matrix_eigenvalue_on_path_kg_m2": i_min}
+    for name, (kind, period, delay) in CONTROLLER_SPECS.items():
+        if kind == "active":
+            ratio = s.spring_c * period / i_min
+            out[name] = {"c_period_over_i_min": ratio, "limit": 1.0 if delay else 2.0,
+                         "predicted_stable": bool(ratio < (1.0 if delay else 2.0))}
+    return out
+
+
+DEFAULT_TIME_STEP_S = 5e-4
+CONVERGENCE_TOLERANCE = 0.05
+
+
+def _run_all(s: Scenario, weights, h: float, cases, tick) -> tuple[Reference, dict]:
+    """Every controller in every case at plant step h: {(controller, case): Run}."""
+    runs = {("passive", "free"): simulate("passive", "free", scenario=s, weights=weights,
+                                          time_step_s=h)}
+    tick(f"passive / free, h = {h * 1e3:g} ms")
+    reference = make_reference(runs[("passive", "free")], s)
+    for name in CONTROLLERS:
+        for case in cases:
+            if (name, case) not in runs:
+                runs[(name, case)] = simulate(name, case, scenario=s, weights=weights,
+                                              time_step_s=h, reference=reference)
+                tick(f"{name} / {case}, h = {h * 1e3:g} ms")
+    return reference, runs
+
+
+def run_compliance(*, weights=None, time_step_s: float = DEFAULT_TIME_STEP_S, progress=None,
+                   scenario: Scenario | None = None, convergence: bool = True) -> ComplianceResult:
+    """Run the collision study; returns the strict-JSON dict described in the module docstring.
+
+    ``progress(done, total, label)`` is called after every simulation. ``convergence=False``
+    skips the refined-step re-runs (the ``convergence`` entry then says so).
+    """
+    if weights is None:
+        from .weights import load_weights
+        weights = load_weights()
+    s = scenario or Scenario()
+    h = float(time_step_s)
+    n_main = 1 + len(CONTROLLERS) * len(CASES) - 1
+    total = n_main + (1 + len(CONTROLLERS) if convergence else 0)
+    done = [0]
+
+    def tick(label):
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], total, label)
+
+    reference, runs = _run_all(s, weights, h, CASES, tick)
+    goal_rad = ArmKinematics(load_kg=s.load_kg, rigid=False).inverse_kinematics(s.goal_m)
+    controllers, details, traces = [], {}, {}
+    for name in CONTROLLERS:
+        free, impact, static = (runs[(name, c)] for c in CASES)
+        m = contact_metrics(impact)
+        ok = {c: runs[(name, c)].diverged_at_s is None for c in CASES}
+        stable = all(ok.values()) and settled(free)
+        controllers.append({
+            "name": name,
+            "peak_contact_force_n": _finite(m["peak_contact_force_n"]) if ok["impact"] else None,
+            "impulse_first_50ms_ns": _finite(m["impulse_first_50ms_ns"]) if ok["impact"] else None,
+            "peak_power_w": _finite(m["peak_power_w"]) if ok["impact"] else None,
+            "static_contact_force_n": _finite(static_force(static)) if ok["static"] else None,
+            "free_space_deviation_mm": (_finite(free_space_deviation_mm(free, reference))
+                                        if ok["free"] else None),
+            "stable": bool(stable),
+        })
+        sm = contact_metrics(static)
+        details[name] = {
+            "kind": CONTROLLER_SPECS[name][0],
+            "period_s": CONTROLLER_SPECS[name][1],
+            "delay_periods": CONTROLLER_SPECS[name][2],
+            "diverged_at_s": {c: _finite(runs[(name, c)].diverged_at_s) for c in CASES},
+            "impact_first_contact_s": _finite(m["first_contact_s"]) if ok["impact"] else None,
+            "static_first_contact_s": _finite(sm["first_contact_s"]) if ok["static"] else None,
+            "static_end_effector_m": ([_finite(v) for v in static.ee[-1]] if ok["static"]
+                                      else None),
+        }
+        traces[name] = {c: (runs[(name, c)].t, runs[(name, c)].force) for c in ("impact", "static")}
+
+    result = ComplianceResult(
+        scenario=_scenario_dict(s, h, goal_rad, reference, details),
+        controllers=controllers,
+        convergence=(_convergence(s, weights, h, runs, tick) if convergence
+                     else {"checked": False}),
+    )
+    result.traces = traces
+    return result
+
+
+def _convergence(s: Scenario, weights, h: float, runs: dict, tick) -> dict:
+    """Peak force (and impulse) of the impact case at h and h / 2, per controller."""
+    _, fine = _run_all(s, weights, h / 2, ("impact",), tick)
+    per = {}
+    worst = 0.0
+    for name in CONTROLLERS:
+        a, b = runs[(name, "impact")], fine[(name, "impact")]
+        if a.diverged_at_s is not None or b.diverged_at_s is not None:
+            per[name] = {"peak_contact_force_n": None, "relative_change": None,
+                         "note": "diverged: nothing to converge"}
+            continue
+        ma, mb = contact_metrics(a), contact_metrics(b)
+        fa, fb = ma["peak_contact_force_n"], mb["peak_contact_force_n"]
+        ia, ib = ma["impulse_first_50ms_ns"], mb["impulse_first_50ms_ns"]
+        rel = abs(fb - fa) / max(abs(fb), 1e-12)
+        worst = max(worst, rel)
+        per[name] = {"peak_contact_force_n": [fa, fb], "relative_change": rel,
+                     "impulse_first_50ms_ns": [ia, ib],
+                     "impulse_relative_change": abs(ib - ia) / max(abs(ib), 1e-12)}
+    return {
+        "checked": True,
+        "quantity": "peak contact force of the impact case",
+        "time_steps_s": [h, h / 2],
+        "mesh": "none: point contact (no mesh to refine)",
+        "tolerance": CONVERGENCE_TOLERANCE,
+        "max_relative_change": worst,
+        "passed": bool(worst < CONVERGENCE_TOLERANCE),
+        "controllers": per,
+    }
+
+
+def _scenario_dict(s: Scenario, h: float, goal_rad, reference: Reference, details: dict) -> dict:
+    kp, kd = servo_gains(s, goal_rad)
+    out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(s).items()}
+    out.update({
+        "time_step_s": h,
+        "duration_s": float(reference.t[-1]),
+        "gear_goal_rad": [float(v) for v in goal_rad],
+        "contact_model": "point contact (Drake, discrete SAP), linear Kelvin-Voigt dissipation",
+        "obstacle_stiffness_source": "ISO/TS 15066:2016 Table A.2, lower arms and wrist joints: "
+                                     "effective spring constant 40 N/mm",
+        "arm_point_stiffness_n_per_m": ARM_POINT_STIFFNESS_N_PER_M,
+        "stiff_servo_kp_nm_per_rad": [float(v) for v in kp],
+        "stiff_servo_kd_nms_per_rad": [float(v) for v in kd],
+        "free_path_peak_speed_m_s": float(np.max(np.linalg.norm(
+            np.gradient(reference.ee, reference.t, axis=0), axis=1))),
+        "active_rate_criteria": _rate_criteria(s, goal_rad, reference),
+        "controller_details": details,
+    })
+    return out
