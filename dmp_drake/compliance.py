@@ -483,6 +483,9 @@ def make_reference(run: Run, s: Scenario) -> Reference:
 
 # -- measurements ---------------------------------------------------------------------------------
 IMPULSE_WINDOW_S = 0.05
+#: ISO/TS 15066:2016 Table A.2, lower arms and wrist joints (drawn for orientation only)
+ISO_LOWER_ARM_QUASI_STATIC_N = 160.0
+ISO_LOWER_ARM_TRANSIENT_N = 320.0
 STATIC_AVERAGE_S = 0.02
 #: a run counts as settled when, over the last half second of the free-space hold, no joint
 #: moves faster than this
@@ -503,14 +506,15 @@ def contact_metrics(run: Run) -> dict:
     hit = np.flatnonzero(f > 0.0)
     if hit.size == 0:
         return dict(peak_contact_force_n=0.0, impulse_first_50ms_ns=0.0, peak_power_w=0.0,
-                    first_contact_s=None)
+                    first_contact_s=None, peak_first_50ms_n=0.0)
     i0 = hit[0]
     t0 = run.t[i0]
     window = (run.t >= t0) & (run.t <= t0 + IMPULSE_WINDOW_S + 1e-12)
     # the logged force at t_n acts over the step [t_n, t_n + h): a left Riemann sum is exact
     impulse = float(np.sum(f[window][:-1] * np.diff(run.t[window]))) if window.sum() > 1 else 0.0
     return dict(peak_contact_force_n=float(f.max()), impulse_first_50ms_ns=impulse,
-                peak_power_w=float(max(run.contact[:, 2].max(), 0.0)), first_contact_s=float(t0))
+                peak_power_w=float(max(run.contact[:, 2].max(), 0.0)), first_contact_s=float(t0),
+                peak_first_50ms_n=float(f[window].max()))
 
 
 def static_force(run: Run) -> float:
@@ -555,7 +559,7 @@ def _rate_criteria(s: Scenario, goal_rad, reference: Reference | None) -> dict:
     return out
 
 
-DEFAULT_TIME_STEP_S = 5e-4
+DEFAULT_TIME_STEP_S = 2.5e-4
 CONVERGENCE_TOLERANCE = 0.05
 
 
@@ -620,6 +624,9 @@ def run_compliance(*, weights=None, time_step_s: float = DEFAULT_TIME_STEP_S, pr
             "delay_periods": CONTROLLER_SPECS[name][2],
             "diverged_at_s": {c: _finite(runs[(name, c)].diverged_at_s) for c in CASES},
             "impact_first_contact_s": _finite(m["first_contact_s"]) if ok["impact"] else None,
+            "impact_peak_force_first_50ms_n": (_finite(m["peak_first_50ms_n"]) if ok["impact"]
+                                               else None),
+            "impact_force_at_end_n": _finite(static_force(impact)) if ok["impact"] else None,
             "static_first_contact_s": _finite(sm["first_contact_s"]) if ok["static"] else None,
             "static_end_effector_m": ([_finite(v) for v in static.ee[-1]] if ok["static"]
                                       else None),
@@ -686,3 +693,122 @@ def _scenario_dict(s: Scenario, h: float, goal_rad, reference: Reference, detail
         "controller_details": details,
     })
     return out
+
+
+# -- output -------------------------------------------------------------------------------------
+_COLUMNS = (
+    ("controller", "name", None),
+    ("peak force [N]", "peak_contact_force_n", "{:.1f}"),
+    ("impulse 50 ms [N s]", "impulse_first_50ms_ns", "{:.3f}"),
+    ("peak power [W]", "peak_power_w", "{:.1f}"),
+    ("static force [N]", "static_contact_force_n", "{:.2f}"),
+    ("free-space dev. [mm]", "free_space_deviation_mm", "{:.2f}"),
+    ("stable", "stable", None),
+)
+
+
+def format_table(result: dict) -> str:
+    """An aligned plain-text table of ``result["controllers"]`` (``-`` for null)."""
+    rows = [[title for title, _, _ in _COLUMNS]]
+    for c in result["controllers"]:
+        row = []
+        for _, key, fmt in _COLUMNS:
+            v = c.get(key)
+            if v is None:
+                row.append("-")
+            elif isinstance(v, bool):
+                row.append("yes" if v else "no")
+            elif fmt is None:
+                row.append(str(v))
+            else:
+                row.append(fmt.format(v))
+        rows.append(row)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
+    lines = []
+    for j, r in enumerate(rows):
+        cells = [r[0].ljust(widths[0])] + [r[i].rjust(widths[i]) for i in range(1, len(r))]
+        lines.append("  ".join(cells).rstrip())
+        if j == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    conv = result.get("convergence", {})
+    if conv.get("checked"):
+        h0, h1 = conv["time_steps_s"]
+        lines.append(f"convergence: peak force changes at most {100 * conv['max_relative_change']:.2f} %"
+                     f" from h = {h0 * 1e3:g} ms to {h1 * 1e3:g} ms "
+                     f"({'passed' if conv['passed'] else 'FAILED'}, tolerance "
+                     f"{100 * conv['tolerance']:g} %)")
+    return "\n".join(lines)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+_COLORS = {"passive": "#1f77b4", "stiff": "#d62728", "active_1khz": "#2ca02c",
+           "active_100hz": "#ff7f0e", "active_100hz_delay": "#9467bd"}
+
+
+def plot_forces(result: dict, path: Path) -> None:
+    """Contact force against time, impact (left) and quasi-static (right), every controller."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    traces = getattr(result, "traces", None)
+    if not traces:
+        raise ValueError("the force figure needs the traces of a run_compliance() result")
+    details = result["scenario"]["controller_details"]
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 4.2), dpi=100)
+    for ax, case, title in ((axes[0], "impact", "impact (obstacle in the path)"),
+                            (axes[1], "static", "quasi-static (obstacle short of the goal)")):
+        for name in CONTROLLERS:
+            t, f = traces[name][case]
+            diverged = details[name]["diverged_at_s"][case]
+            label = name if diverged is None else f"{name}: diverged at {diverged:.3f} s"
+            ax.plot(t, f, color=_COLORS[name], lw=1.3, label=label,
+                    ls="-" if diverged is None else ":")
+        limit = ISO_LOWER_ARM_TRANSIENT_N if case == "impact" else ISO_LOWER_ARM_QUASI_STATIC_N
+        ax.axhline(limit, color="0.4", lw=0.9, ls="--")
+        ax.annotate(f"ISO/TS 15066 lower arm, {'transient' if case == 'impact' else 'quasi-static'}"
+                    f" {limit:g} N", (1.0, limit), xycoords=("axes fraction", "data"),
+                    ha="right", va="bottom", fontsize=7, color="0.3")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("contact force on the obstacle [N]")
+    first = [details[n]["impact_first_contact_s"] for n in CONTROLLERS
+             if details[n]["impact_first_contact_s"] is not None]
+    if first:
+        axes[0].set_xlim(min(first) - 0.02, min(first) + 0.6)
+    axes[1].set_yscale("symlog", linthresh=10.0)
+    axes[1].set_ylabel("contact force [N] (linear below 10 N)")
+    axes[0].legend(fontsize=8, loc="center right")
+    fig.suptitle(f"goal {tuple(result['scenario']['goal_m'])} m, load "
+                 f"{result['scenario']['load_kg']} kg, obstacle 40 N/mm (ISO/TS 15066 forearm), "
+                 f"h = {result['scenario']['time_step_s'] * 1e3:g} ms", fontsize=9)
+    fig.tight_layout()
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    _atomic_write_bytes(path, buf.getvalue())
+
+
+def write_outputs(result: dict, out_dir) -> list[Path]:
+    """Write ``compliance.json`` and ``compliance_force.png`` into ``out_dir`` (atomically)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path = out / "compliance.json"
+    text = json.dumps(dict(result), indent=2, allow_nan=False) + "\n"
+    _atomic_write_bytes(json_path, text.encode())
+    png = out / "compliance_force.png"
+    plot_forces(result, png)
+    return [json_path, png]
