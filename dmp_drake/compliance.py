@@ -1,4 +1,119 @@
-"""Compliance, measured (draft)."""
+"""Compliance, measured: what the passive springs buy in a collision (issue 10).
+
+The paper's safety argument (Basa & Schneider, section 1): passive compliance answers a
+perturbation independently of the controller; active compliance depends on the controller's
+rate, delay and correctness. This module puts numbers on it in Drake: the trained movement to
+the goal (0.45, 0.0) m with a 0.45 kg load runs into a soft obstacle under three controllers
+that share the same nominal link motion, and we measure what the obstacle feels.
+
+Scenario
+--------
+* Arm: ``models/arm.sdf`` parsed by this module (not through ``dmp_drake.arm``), joint limits
+  off as in the builder, gravity -y. Collision geometry added here: capsules on the segments
+  (radius 12 / 10 mm, the visual radii), a 2 cm sphere on the load. The arm's own
+  ``point_stiffness`` is 1e9 N/m (metal), which in series with the obstacle changes the
+  combined stiffness by 0.004 %; its relaxation time is 0. Self-contact is filtered by Drake
+  (adjacent bodies); link 1 cannot reach the obstacles (its capsule ends 0.277 m from joint 1).
+* Obstacle: a cylinder welded to the world, axis along world y (vertical), radius 4 cm,
+  standing in for a human forearm. Contact: Drake point contact, discrete SAP plant
+  (``MultibodyPlantConfig(contact_model="point", discrete_contact_approximation="sap")``):
+  normal force k phi + k tau_d dphi/dt (linear Kelvin-Voigt, SAP's model), Coulomb friction.
+  - k = 4e4 N/m: ISO/TS 15066:2016, Table A.2 (body model), "lower arms and wrist joints",
+    effective spring constant 40 N/mm. The ISO body model is itself a linear spring, which
+    is exactly what point contact is, so no conversion (and no mesh) is needed; that is why
+    we use point contact rather than hydroelastic. ISO's limits for that region, 160 N
+    quasi-static and 320 N transient, are drawn in the figure for orientation only (the
+    obstacle here is fixed, i.e. clamped, the worst case of ISO's model).
+  - tau_d = 1 ms (our choice; ISO gives no damping): damping ratio 0.15 for the 0.45 kg load.
+  - mu = 0.3 (our choice, within the 0.2-0.8 that Derler & Gerhardt, Tribol. Lett. 45 (2012),
+    review for dry human skin).
+* Impact case: cylinder 0.30 m long centred at (0.31, -0.47) m, where the free movement's
+  horizontal speed peaks (2.5 m/s at t = 0.22 s; the movement peaks at 3.0 m/s). The load
+  sphere hits its side at speed.
+* Quasi-static case: cylinder 0.60 m long centred at (0.50, -0.05) m: its surface lies 1 cm
+  short of where the load sphere would rest at the goal. The arm reaches it while still
+  rising (t = 0.31 s), slides up it and is held; the static force is the mean over the last
+  20 ms of T + 1 s = 3 s, i.e. after > 2.6 s in contact.
+* Free case: no obstacle (contact forces are exactly zero).
+
+Controllers (``CONTROLLER_SPECS``)
+---------------------------------
+(a) ``passive``: the paper's series-elastic arm exactly as the builder wires it: trained f1 +
+    mixed f2 DMP (discrete at the plant step) -> ``MatrixGain`` [k, c] on ``desired_state``
+    -> actuation, with the model file's RevoluteSpring + joint damping (k = 10 N m/rad,
+    c = 6 N m s/rad, gear = ideal position source). Its free-space run is the reference.
+(b) ``stiff``: the same links with rigid joints (springs and dampers removed from the SDF
+    text), tracking the passive arm's free-space drive-side trajectory theta_a(t) with Drake's
+    implicit PD actuators (``PdControllerGains``, continuous, i.e. an ideal servo) plus a gravity
+    feed-forward G(theta_a(t)). Gains per joint: Kp = M_ii(goal) w^2, Kd = 2 zeta M_ii(goal) w,
+    w = 2 pi 15 Hz, zeta = 1 (a typical industrial position-loop bandwidth): Kp = (898, 391)
+    N m/rad, Kd = (19.1, 8.3) N m s/rad.
+(c) ``active_*``: the same rigid links under :class:`ImpedanceController`, a ``LeafSystem``
+    with a periodic discrete update (zero-order hold) at 1 kHz, 100 Hz, and 100 Hz with one
+    period of delay. It renders the series spring about the passive arm's gear trajectory,
+    tau = k (q_a - theta) + c (dq_a - dtheta), q_a taken live from the same DMP, plus
+    model-based compensation G(theta) - G(theta_a(t)) + (J_r - J_a) ddtheta_a(t). Why the
+    subtraction: q_a already carries the gravity compensation the passive arm needs (that is
+    f2), so adding the full G(theta) would compensate gravity twice and park the arm above the
+    goal by the uncompensated sag; this way, at an infinite rate and in free space, (c) is
+    *exactly* the passive arm (theta = theta_a solves its dynamics), so its free-space
+    deviation measures the rate and the delay alone, while against an obstacle the gravity
+    model follows the real, blocked posture.
+    The torque held over [t_k, t_k + P) is computed from x(t_k): the update fires half a plant
+    step before t_k, when Drake's discrete plant already exposes x(t_k), so there is no hidden
+    extra plant-step delay.
+
+Reflected rotor inertia of the rigid arms: J_r = 0.01 kg m^2 per joint (e.g. a 1e-6 kg m^2
+servo rotor through a 100:1 gear), where the series-elastic arm keeps the model file's 1e-3
+kg m^2 regularisation (its motor sits behind the spring, on the gear side, which is an ideal
+position source). With the model's 1e-3 kg m^2 the rigid arm could not render c = 6 at all,
+even at 1 kHz (c P / I = 6). The stability of a zero-order-hold damper c on an inertia I at
+period P is c P / I < 2 (< 1 with one period of delay); ``scenario.active_rate_criteria``
+gives c P / I_min along the path (I_min = 0.010 kg m^2 near the straight hanging start):
+0.6 at 1 kHz (stable), 6 at 100 Hz (unstable, with or without delay). The result therefore
+scales with J_r: at 0.05 kg m^2, 100 Hz is stable and 100 Hz + delay is not (tested).
+
+Measurements (``run_compliance``)
+---------------------------------
+Per controller, from the impact case: ``peak_contact_force_n`` (largest |F| on the obstacle
+over the run), ``impulse_first_50ms_ns`` (integral of |F| over the 50 ms after first contact),
+``peak_power_w`` (largest F_n times the approach speed, the power into the obstacle); from the
+quasi-static case ``static_contact_force_n``; from the free case ``free_space_deviation_mm``
+(largest distance of the drive-side end effector from the passive arm's); ``stable``: no run
+diverged (a joint faster than 100 rad/s, or the contact solver failing on a diverged state,
+stops a run) and the free-space hold settled (joints < 0.05 rad/s over its last 0.5 s).
+Quantities of diverged runs are null. ``scenario.controller_details`` adds first-contact
+times, the peak within the first 50 ms, the force at the end of the impact run and the
+diverging times.
+
+Measured (``dmp-drake compliance``, h = 0.25 ms, docs/compliance/compliance.json)::
+
+    controller          peak force [N]  impulse 50 ms [N s]  peak power [W]  static force [N]  free-space dev. [mm]  stable
+    passive                      316.1                4.597           465.6              9.56                  0.00     yes
+    stiff                       1263.4               16.541           527.3             91.63                  5.62     yes
+    active_1khz                  326.7                4.665           487.5              8.85                  0.65     yes
+    active_100hz                     -                    -               -                 -                     -      no
+    active_100hz_delay               -                    -               -                 -                     -      no
+
+Reading: the first hit (peak within 50 ms: passive 316 N, active 1 kHz 327 N, stiff 453 N) is
+mostly the load's own inertia at 2.5 m/s, which no joint compliance can hide; what the springs
+buy is what comes after: the stiff servo keeps driving into the obstacle (1.26 kN at 0.56 s,
+still 1.16 kN at 3 s; 3.6x the impulse in the first 50 ms; 92 N held against 9.6 N),
+and active compliance buys the passive behaviour only while its loop is fast enough: at
+100 Hz the same k, c on the same links diverges within 0.1 s, before any contact.
+
+Convergence (``convergence`` in the result): the impact case is re-run at h / 2; the peak
+contact force changes by at most 2.2 % (passive 2.2 %, stiff 0.01 %, active 1 kHz 0.14 %;
+impulse at most 0.9 %) from h = 0.25 ms to 0.125 ms, inside the 5 % tolerance. (At 0.5 ms ->
+0.25 ms the worst change was 4.8 %, hence the 0.25 ms default.) Point contact has no mesh to
+refine.
+
+API: ``run_compliance(*, weights=None, time_step_s=2.5e-4, progress=None)`` -> dict (strict
+JSON, a :class:`ComplianceResult` that also carries the force traces), ``format_table(result)``
+and ``write_outputs(result, out_dir)`` (``compliance.json``, ``compliance_force.png``, atomic).
+Lower level: ``simulate(controller, case, ...)`` -> :class:`Run`, ``make_reference``.
+Nothing here prints.
+"""
 
 from __future__ import annotations
 

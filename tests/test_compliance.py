@@ -194,3 +194,23 @@ def test_controller_period_must_be_a_multiple_of_the_step(weights, scenario, ref
     with pytest.raises(ValueError, match="multiple"):
         C.simulate("active_1khz", "free", scenario=scenario, weights=weights,
                    time_step_s=3e-4, reference=reference)
+
+
+def test_notebook_runs_and_measures_the_passive_hit(monkeypatch):
+    """notebooks/05_compliance.ipynb, executed by nbclient in test mode (1 ms step)."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "notebooks" / "05_compliance.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    monkeypatch.setenv("DMP_DRAKE_TEST_MODE", "1")
+    nb.cells.append(nbformat.v4.new_code_cell(
+        "import json; print(json.dumps({'peak_passive_n': peak_passive_n, 'oracle_n': oracle_n, "
+        "'impulse_ratio': impulse_ratio, 'diverged': slow.diverged_at_s}))"))
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}}).execute()
+    out = json.loads(nb.cells[-1].outputs[0]["text"])
+    assert 200.0 < out["peak_passive_n"] < 450.0
+    assert out["peak_passive_n"] == pytest.approx(out["oracle_n"], rel=0.10)
+    assert out["impulse_ratio"] > 2.0
+    assert out["diverged"] is not None
