@@ -122,7 +122,7 @@ import math
 import os
 import re
 import tempfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -134,7 +134,7 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
                                      MultibodyPlantConfig)
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus, LeafSystem)
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -568,8 +568,11 @@ def simulate(controller: str, case: str, *, scenario: Scenario, weights, time_st
     duration = weights.config.duration_s + s.hold_s
     try:
         simulator.AdvanceTo(duration)
-    except RuntimeError as error:  # the contact solver gives up on a diverged state
-        if os.environ.get("DMP_DRAKE_COMPLIANCE_RAISE"):
+    except RuntimeError:
+        # the contact solver gives up on a state that is already running away (NaN actuation
+        # from an exploding controller); any other failure is a real error
+        v = plant.GetVelocities(pc)
+        if np.all(np.isfinite(v)) and np.max(np.abs(v)) < 0.1 * DIVERGENCE_RAD_S:
             raise
         diverged.append(root.get_time())
     sl, cl = state_log.FindLog(root), contact_log.FindLog(root)
@@ -904,6 +907,7 @@ def plot_forces(result: dict, path: Path) -> None:
     if first:
         axes[0].set_xlim(min(first) - 0.02, min(first) + 0.6)
     axes[1].set_yscale("symlog", linthresh=10.0)
+    axes[1].set_ylim(bottom=0.0)
     axes[1].set_ylabel("contact force [N] (linear below 10 N)")
     axes[0].legend(fontsize=8, loc="center right")
     fig.suptitle(f"goal {tuple(result['scenario']['goal_m'])} m, load "
