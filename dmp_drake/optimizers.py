@@ -66,7 +66,7 @@ class Optimizer(ABC):
 
     @abstractmethod
     def update(self, candidates: np.ndarray, cost_to_go: np.ndarray) -> None:
-        """One update from the candidates of the last :meth:`sample` and their costs (n, n_steps)."""
+        """One update from the last :meth:`sample`'s candidates and their costs (n, n_steps)."""
 
     @abstractmethod
     def state_dict(self) -> dict:
@@ -175,9 +175,11 @@ class CmaesOptimizer(Optimizer):
     detail of ``cma``. So :meth:`state_dict` stores the costs told so far, (updates, popsize),
     and :meth:`load_state_dict` rebuilds the strategy from the seed and replays every ask/tell:
     the sampling is deterministic, so the candidates and hence the state come out bit for bit
-    the same. The stored mean, step size and ``cma`` version are checked after the replay;
-    a mismatch (another ``cma`` version) is an :class:`OptimizerError`, never a silent drift.
-    A replay costs about a millisecond per update.
+    the same. The stored mean and step size are checked after the replay; a mismatch (say,
+    another ``cma`` version: the state records the one that made it) is an
+    :class:`OptimizerError`, never a silent drift. A replay costs under a millisecond per
+    update. :meth:`sample` before :meth:`update` is idempotent (it returns the pending
+    candidates again), so every update consumes exactly one ask and the replay stays exact.
     """
 
     name = "cmaes"
