@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
+
+from .errors import DmpDrakeError
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ForceElementIndex, RevoluteSpring
 
@@ -24,7 +26,7 @@ LOAD_BODY = "load"
 ARM_URL = "package://dmp_drake/arm.sdf"
 
 
-class UnreachableGoalError(ValueError):
+class UnreachableGoalError(DmpDrakeError, ValueError):
     """The Cartesian target cannot be reached by the arm (too far, too close, or past a limit)."""
 
 

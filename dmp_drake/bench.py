@@ -9,7 +9,6 @@ positions are compared.
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -74,30 +73,3 @@ def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0
         rollout_duration_s=config.duration_s, naive_rollouts=n_naive,
         engine_rollouts=n_engine, engine_all_ok=bool(out.ok.all()), seed=seed,
         weights=display_path(weights.path))
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--workers", type=int, default=None, help="engine worker processes")
-    p.add_argument("--naive", type=int, default=8, help="rollouts for the naive way (default 8)")
-    p.add_argument("--engine", type=int, default=2000, help="rollouts for the engine (default 2000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random goals and loads")
-    p.add_argument("--weights", metavar="PATH", help="weights .npz (default: shipped weights)")
-
-
-def main(args) -> int:
-    if min(args.naive, args.engine) < 1:
-        raise ValueError("--naive and --engine need at least 1 rollout")
-    r = bench(n_naive=args.naive, n_engine=args.engine, workers=args.workers, seed=args.seed,
-              weights_path=args.weights)
-    if args.json:
-        print(json.dumps(r))
-    else:
-        print(f"naive  (fresh Simulator, continuous plant, RK3 default accuracy, 1 at a time): "
-              f"{r['naive_rollouts_per_s']:8.2f} rollouts/s")
-        print(f"engine (banks of {r['bank_size']}, discrete {1e3 * r['engine_time_step_s']:g} ms, "
-              f"{r['workers']} workers):              {r['engine_rollouts_per_s']:8.1f} rollouts/s")
-        print(f"ratio {r['ratio']:.0f}x; terminal end effector engine vs naive: max "
-              f"{1e3 * r['max_abs_difference_m']:.4f} mm (must be <= 0.25 mm: "
-              f"{'ok' if r['agree'] else 'FAILED'})")
-    return 0 if r["agree"] else 1

@@ -1,19 +1,35 @@
-"""``dmp-drake``: reproduce, train, evaluate, bench (SPEC section 4)."""
+"""``dmp-drake``: reproduce, train, evaluate, bench (SPEC section 4).
+
+All argument parsing and all printing live here; the modules below return values.
+
+Exit status: 0 success; 2 a user error (bad value, file, folder, configuration), printed as
+one line ``dmp-drake: error: ...`` -- checked before expensive work where possible; 1 a bug
+(the traceback, then one line saying so); 130 interrupted (Ctrl-C); 141 the reader of stdout
+went away (``| head``), quietly.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
+import shlex
 import sys
+import traceback
+from pathlib import Path
 
 import numpy as np
 
+#: Bounds on numbers from the command line (each one also named in its --help).
+MAX_HOLD_S = 60.0
+MAX_SEED = 2**31 - 1
+MAX_UPDATES = 100_000
+MAX_TRIALS = 1_000
+MAX_BENCH_ROLLOUTS = 1_000_000
+MAX_NAIVE_ROLLOUTS = 1_000
 
-class UsageError(Exception):
-    """Bad input from the command line: printed as one line, exit status 2."""
 
-
+# -- argument types ---------------------------------------------------------------------------
 def _finite(text: str) -> float:
     try:
         value = float(text)
@@ -24,60 +40,154 @@ def _finite(text: str) -> float:
     return value
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _bounded_float(lo: float, hi: float, *, lo_open: bool = False):
+    def parse(text: str) -> float:
+        value = _finite(text)
+        if value < lo or (lo_open and value == lo) or value > hi:
+            raise argparse.ArgumentTypeError(
+                f"must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {text}")
+        return value
+    return parse
+
+
+def _bounded_int(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi}], got {value}")
+        return value
+    return parse
+
+
+def _workers(text: str) -> int:
+    from .engine import max_workers
+    return _bounded_int(1, max_workers())(text)
+
+
+def _add_workers(p) -> None:
+    from .engine import max_workers
+    p.add_argument("--workers", type=_workers, default=None, metavar="N",
+                   help=f"worker processes, 1..{max_workers()} (default: the cores, "
+                        f"{max_workers() // 2})")
+
+
+def _add_weights(p) -> None:
+    p.add_argument("--weights", metavar="PATH",
+                   help="weights .npz, its .json beside it (default: the shipped "
+                        "models/weights/paper_grid.npz)")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    from .evaluation import EVAL_LOADS_KG
+    from .training import PROTOCOLS
+    fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(
         prog="dmp-drake",
         description="DMPs with a gravity-compensating f2 on a passive compliant arm (Drake).")
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--version", action="version", version=f"dmp-drake {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    ev = sub.add_parser("evaluate", help="one rollout to a Cartesian goal with a load")
+    ev = sub.add_parser("evaluate", help="one rollout to a Cartesian goal with a load",
+                        formatter_class=fmt)
     ev.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), required=True,
                     help="end-effector target in m (x forward, y up, origin at joint 1)")
-    ev.add_argument("--load", type=_finite, metavar="KG", required=True, help="point load, kg")
-    ev.add_argument("--weights", metavar="PATH", help="weights .npz (default: shipped weights)")
+    ev.add_argument("--load", type=_bounded_float(0.0, 100.0, lo_open=True), metavar="KG",
+                    required=True, help="point load, kg (> 0)")
+    _add_weights(ev)
     ev.add_argument("--no-f2", action="store_true", help="f2 = 0: shows the uncompensated sag")
-    ev.add_argument("--hold", type=_finite, default=1.0, metavar="S",
-                    help="seconds after T at which the hold error is measured (default 1)")
+    ev.add_argument("--hold", type=_bounded_float(0.0, MAX_HOLD_S), default=1.0, metavar="S",
+                    help=f"seconds after T at which the hold error is measured, 0..{MAX_HOLD_S:g}")
     ev.add_argument("--extrapolate", action="store_true",
                     help="allow goals/loads outside the trained grid (f2 extrapolated)")
-    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.add_argument("--json", action="store_true", help="print one strict JSON object")
     ev.add_argument("--plot", metavar="PNG", help="also save the trajectories as a figure")
     ev.add_argument("--meshcat", action="store_true",
-                    help="also animate the rollout in Meshcat (prints the URL; waits for Enter "
-                         "when run from a terminal)")
+                    help="also replay the rollout in Meshcat on 127.0.0.1 (prints the URL; waits "
+                         "for Enter when run from a terminal)")
 
-    from . import training, evaluation, bench  # noqa: F401  (their parsers)
-    training.add_arguments(sub.add_parser("train", help="learn f1 and the f2 grid with PI2"))
-    evaluation.add_arguments(sub.add_parser(
-        "reproduce", help="the paper's evaluation: 1,430 rollouts, Fig. 3, summary"))
-    bench.add_arguments(sub.add_parser("bench", help="rollout throughput: naive vs engine"))
+    tr = sub.add_parser("train", help="learn f1 and the f2 grid with PI2", formatter_class=fmt)
+    tr.add_argument("--protocol", choices=sorted(PROTOCOLS), default="fast",
+                    help="fast, or paper: 20 trials x 100 PI2 updates for f1 and each f2")
+    tr.add_argument("--only", choices=("all", "f1", "f2"), default="all",
+                    help="train f1, the f2 grid (needs --f1-from), or both")
+    tr.add_argument("--f1-from", metavar="PATH", help="take f1 from these weights (for --only f2)")
+    tr.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
+                    help="seed of all exploration noise")
+    _add_workers(tr)
+    tr.add_argument("--out", default="weights",
+                    help="output folder (one training at a time; never the package's models/ "
+                         "unless --force)")
+    tr.add_argument("--name", help="weights file stem (default: PROTOCOL_grid)")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the checkpoint in --out (must exist and match)")
+    tr.add_argument("--restart", action="store_true",
+                    help="discard an unfinished checkpoint in --out and start over")
+    tr.add_argument("--force", action="store_true",
+                    help="overwrite finished weights in --out, or write into models/weights")
+    for what, hi in (("f1-trials", MAX_TRIALS), ("f1-updates", MAX_UPDATES),
+                     ("f2-trials", MAX_TRIALS), ("f2-updates", MAX_UPDATES)):
+        tr.add_argument(f"--{what}", type=_bounded_int(1, hi), metavar="N",
+                        help=f"override the protocol's {what.replace('-', ' ')} (1..{hi})")
+    tr.add_argument("--episodic", action="store_true", help="PI^BB (total cost only) instead of PI2")
+
+    rp = sub.add_parser("reproduce", help="the paper's evaluation: 1,430 rollouts, Fig. 3, summary",
+                        formatter_class=fmt)
+    rp.add_argument("--out", default="results",
+                    help="output folder: replaced whole at the end, never mixed with an older set")
+    _add_weights(rp)
+    rp.add_argument("--retrain", action="store_true",
+                    help="train first (into OUT/weights), see --protocol and --seed")
+    rp.add_argument("--protocol", choices=sorted(PROTOCOLS), default=None,
+                    help="training protocol, with --retrain only (default there: fast)")
+    rp.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=None,
+                    help="training seed, with --retrain only (default there: 0)")
+    _add_workers(rp)
+    rp.add_argument("--step-mm", type=_bounded_float(0.0, 1e6, lo_open=True), default=10.0,
+                    help="goal spacing in mm; must divide the 50 mm node spacing")
+    rp.add_argument("--loads", type=_bounded_float(0.0, 100.0, lo_open=True), nargs="+",
+                    default=list(EVAL_LOADS_KG), metavar="KG",
+                    help="evaluation loads, distinct, inside the trained range")
+
+    be = sub.add_parser("bench", help="rollout throughput: naive vs engine", formatter_class=fmt)
+    be.add_argument("--json", action="store_true", help="print one strict JSON object")
+    _add_workers(be)
+    be.add_argument("--naive", type=_bounded_int(1, MAX_NAIVE_ROLLOUTS), default=8,
+                    help="rollouts for the naive way")
+    be.add_argument("--engine", type=_bounded_int(1, MAX_BENCH_ROLLOUTS), default=2000,
+                    help="rollouts for the engine")
+    be.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
+                    help="seed of the random goals and loads")
+    _add_weights(be)
     return p
 
 
+def _command_line() -> str:
+    return "dmp-drake " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def _print_json(value) -> None:
+    from .files import dumps_strict
+    print(dumps_strict(value))
+
+
+# -- evaluate ---------------------------------------------------------------------------------
 def cmd_evaluate(args) -> int:
     from .arm import load_arm_model
-    from .engine import Batch, RolloutEngine
     from .config import DmpConfig
+    from .engine import Batch, RolloutEngine
+    from .errors import UsageError
     from .mixing import PAPER_GRID
     from .weights import default_weights_path, display_path, load_weights
 
     arm = load_arm_model()
     goal = np.array(args.goal)
-    if args.load <= 0:
-        raise UsageError(f"load must be > 0 kg, got {args.load}")
-    if args.hold < 0:
-        raise UsageError(f"hold must be >= 0 s, got {args.hold}")
     arm.inverse_kinematics(goal)  # unreachable or past a limit: a clear error
+    if args.plot:
+        _check_writable_file(args.plot)
     weights = None
     if args.weights or default_weights_path().exists():
         weights = load_weights(args.weights)
@@ -96,73 +206,217 @@ def cmd_evaluate(args) -> int:
         source = display_path(weights.path)
     if args.no_f2:
         f2 = np.zeros_like(f2)
+    if not np.all(np.isfinite(f2)):
+        raise UsageError("the extrapolated f2 is not finite; the goal or load is too far out")
     engine = RolloutEngine(bank_size=1, config=config, hold_s=args.hold)
     batch = Batch(goal[None], args.load, f1, f2)
     out = engine.run(batch)
+    ok = bool(out.ok[0])
     result = dict(
         goal_m=goal.tolist(), load_kg=args.load, weights=source, f2=not args.no_f2,
         final_position_m=out.final_position_m[0].tolist(), error_m=float(out.error_m[0]),
         hold_s=args.hold, hold_position_m=out.hold_position_m[0].tolist(),
         hold_error_m=float(out.hold_error_m[0]),
         joint_limit_violation_rad=float(out.joint_limit_violation_rad[0]),
-        ok=bool(out.ok[0]), time_step_s=engine.time_step)
+        ok=ok, diverged=not ok, time_step_s=engine.time_step)
     if args.plot:
         from .plots import plot_rollout
         plot_rollout(engine.run_log(batch), engine.arm, goal, config, args.plot)
         result["plot"] = args.plot
+    meshcat = None
     if args.meshcat:
-        result["meshcat_url"] = _animate(engine, batch, config)
+        meshcat = _animate(engine, batch, config)
+        result["meshcat_url"] = meshcat.web_url()
     if args.json:
-        print(json.dumps(result))
+        _print_json(result)
     else:
-        print(f"goal ({goal[0]:.4f}, {goal[1]:.4f}) m, load {args.load:.3f} kg, "
-              f"f2 {'on' if not args.no_f2 else 'off'}, weights: {source}")
-        print(f"  at T = {config.duration_s:g} s:     end effector ({result['final_position_m'][0]:.5f}, "
-              f"{result['final_position_m'][1]:.5f}) m, error {1e3 * result['error_m']:.3f} mm")
-        print(f"  at T + {args.hold:g} s: end effector ({result['hold_position_m'][0]:.5f}, "
-              f"{result['hold_position_m'][1]:.5f}) m, error {1e3 * result['hold_error_m']:.3f} mm")
-        print(f"  largest joint-limit violation {result['joint_limit_violation_rad']:.2e} rad")
+        _print_evaluation(result, config, args, source)
+    if meshcat is not None and sys.stdin is not None and sys.stdin.isatty():
+        try:
+            input(f"Meshcat: {meshcat.web_url()} (press Enter to quit) ")
+        except (KeyboardInterrupt, EOFError):
+            print()
     return 0
 
 
-def _animate(engine, batch, config) -> str:
-    """Replay one rollout (single 10 ms run, the engine's finer half) as a Meshcat recording."""
-    from pydrake.geometry import StartMeshcat
+def _print_evaluation(result, config, args, source) -> None:
+    goal = result["goal_m"]
+    print(f"goal ({goal[0]:.4f}, {goal[1]:.4f}) m, load {args.load:.3f} kg, "
+          f"f2 {'on' if not args.no_f2 else 'off'}, weights: {source}")
+    if result["diverged"]:
+        print("  the rollout diverged (no result)")
+        return
+    rows = [(f"at T = {config.duration_s:g} s:", result["final_position_m"], result["error_m"]),
+            (f"at T + {args.hold:g} s:", result["hold_position_m"], result["hold_error_m"])]
+    width = max(len(r[0]) for r in rows)
+    for label, pos, err in rows:
+        print(f"  {label:<{width}} end effector ({pos[0]:.5f}, {pos[1]:.5f}) m, "
+              f"error {1e3 * err:.3f} mm")
+    print(f"  largest joint-limit violation {result['joint_limit_violation_rad']:.2e} rad")
+
+
+def _check_writable_file(path) -> None:
+    from .errors import OutputError
+    folder = Path(path).absolute().parent
+    if not folder.is_dir():
+        raise OutputError(f"cannot write {path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise OutputError(f"cannot write {path}: folder {folder} is not writable")
+
+
+def _animate(engine, batch, config):
+    """Replay one rollout (single 10 ms run, the engine's finer half) as a Meshcat recording.
+
+    Meshcat listens on 127.0.0.1 only (Drake's default is every interface)."""
+    from pydrake.geometry import Meshcat, MeshcatParams
     from .diagram import build_diagram
-    meshcat = StartMeshcat()
+    meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))
     rd = build_diagram(1, config=config, time_step=engine.time_step, meshcat=meshcat)
     meshcat.StartRecording()
     rd.run(goals_rad=engine.goal_angles(batch.goals_m), loads_kg=batch.loads_kg,
            f1_weights=batch.f1, f2_weights=batch.f2, duration_s=engine.simulated_s)
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    url = meshcat.web_url()
-    if sys.stdin is not None and sys.stdin.isatty():
-        input(f"Meshcat: {url} (press Enter to quit) ")
-    return url
+    return meshcat
+
+
+# -- train ------------------------------------------------------------------------------------
+def protocol_from_args(args):
+    from dataclasses import replace
+    from .training import PROTOCOLS
+    proto = PROTOCOLS[args.protocol]
+    overrides = {k: getattr(args, k) for k in ("f1_trials", "f1_updates", "f2_trials", "f2_updates")
+                 if getattr(args, k, None) is not None}
+    if getattr(args, "episodic", False):
+        overrides["episodic"] = True
+    if overrides:
+        proto = replace(proto, name=f"{proto.name}+custom", **overrides)
+    return proto
+
+
+def cmd_train(args) -> int:
+    import json
+    import time
+    from .errors import UsageError
+    from .training import Trainer
+    from .weights import load_weights
+    proto = protocol_from_args(args)
+    f1_init = None
+    if args.f1_from:
+        f1_init = load_weights(args.f1_from).f1
+    elif args.only == "f2":
+        raise UsageError("--only f2 needs --f1-from PATH (the f1 to train the grid with)")
+    trainer = Trainer(proto, Path(args.out), name=args.name, seed=args.seed,
+                      workers=args.workers, command=_command_line(), force=args.force)
+    args._interrupt_hint = (f"the checkpoint {trainer.checkpoint_path} keeps every finished "
+                            "update: rerun with --resume to continue")
+    t0 = time.perf_counter()
+    weights = trainer.train(resume=args.resume, restart=args.restart, only=args.only,
+                            f1_init=f1_init)
+    meta = weights.metadata
+    print(f"wrote {weights.path} ({proto.name} protocol, seed {args.seed}, "
+          f"{time.perf_counter() - t0:.0f} s)")
+    if meta.get("node_error_m"):
+        e = np.array(meta["node_error_m"], dtype=float) * 1e3
+        hold = np.array(meta["node_hold_error_m"], dtype=float) * 1e3
+        print(f"per-node error at T: max {np.nanmax(e):.3f} mm, median {np.nanmedian(e):.3f} mm; "
+              f"at T + 1 s: max {np.nanmax(hold):.3f} mm")
+    print(json.dumps({"weights": str(weights.path), "protocol": proto.name, "seed": args.seed}))
+    return 0
+
+
+# -- reproduce --------------------------------------------------------------------------------
+def cmd_reproduce(args) -> int:
+    from .errors import UsageError
+    from .evaluation import reproduce, table
+    from .training import PROTOCOLS, Trainer
+    from .weights import load_weights
+    if not args.retrain:
+        for flag, value in (("--protocol", args.protocol), ("--seed", args.seed)):
+            if value is not None:
+                raise UsageError(f"{flag} only applies with --retrain (it chooses how to train)")
+    elif args.weights:
+        raise UsageError("--weights and --retrain exclude each other")
+    out_dir = Path(args.out)
+    args._interrupt_hint = f"{out_dir} is unchanged"
+    train = None
+    weights = None
+    if args.retrain:
+        proto = PROTOCOLS[args.protocol or "fast"]
+        seed = 0 if args.seed is None else args.seed
+
+        def train(folder):
+            return Trainer(proto, folder, seed=seed, workers=args.workers,
+                           command=_command_line()).train()
+    else:
+        weights = load_weights(args.weights)
+    summary = reproduce(weights, out_dir, step_m=args.step_mm / 1e3, loads_kg=args.loads,
+                        workers=args.workers, train=train)
+    print(table(summary))
+    print(f"\nmax error at T {1e3 * summary['max_error_m']:.3f} mm, at T + 1 s "
+          f"{1e3 * summary['max_hold_error_m']:.3f} mm, largest joint-limit violation "
+          f"{summary['max_joint_limit_violation_rad']:.2e} rad ({summary['rollouts']} rollouts in "
+          f"{summary['evaluation_seconds']:.1f} s); paper: <= 10 mm, target: <= 2 mm")
+    print(f"wrote {out_dir}/: {', '.join(summary['files'])}")
+    return 0
+
+
+# -- bench ------------------------------------------------------------------------------------
+def cmd_bench(args) -> int:
+    from .bench import bench
+    r = bench(n_naive=args.naive, n_engine=args.engine, workers=args.workers, seed=args.seed,
+              weights_path=args.weights)
+    if args.json:
+        _print_json(r)
+    else:
+        rows = [("naive", "fresh Simulator, continuous plant, RK3 default accuracy, 1 at a time",
+                 r["naive_rollouts_per_s"]),
+                ("engine", f"banks of {r['bank_size']}, discrete "
+                           f"{1e3 * r['engine_time_step_s']:g} ms, {r['workers']} workers",
+                 r["engine_rollouts_per_s"])]
+        width = max(len(d) for _, d, _ in rows)
+        for name, desc, rate in rows:
+            print(f"{name:<6} ({desc}):{' ' * (width - len(desc))} {rate:9.2f} rollouts/s")
+        print(f"ratio {r['ratio']:.0f}x; terminal end effector engine vs naive: max "
+              f"{1e3 * r['max_abs_difference_m']:.4f} mm (must be <= 0.25 mm: "
+              f"{'ok' if r['agree'] else 'FAILED'})")
+    return 0 if r["agree"] else 1
+
+
+# -- entry point ------------------------------------------------------------------------------
+HANDLERS = {"evaluate": cmd_evaluate, "train": cmd_train, "reproduce": cmd_reproduce,
+            "bench": cmd_bench}
 
 
 def main(argv=None) -> int:
-    from .arm import UnreachableGoalError
+    from .errors import DmpDrakeError
     from .mixing import OutsideGridError
-    from .weights import WeightsError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "evaluate":
-            return cmd_evaluate(args)
-        from . import training, evaluation, bench
-        handlers = {"train": training.main, "reproduce": evaluation.main, "bench": bench.main}
-        return handlers[args.command](args)
+        return HANDLERS[args.command](args)
     except OutsideGridError as e:
         print(f"dmp-drake: error: {e} (pass --extrapolate to allow it)", file=sys.stderr)
-    except (UsageError, UnreachableGoalError, WeightsError, ValueError) as e:
+    except DmpDrakeError as e:
         print(f"dmp-drake: error: {e}", file=sys.stderr)
+    except BrokenPipeError:
+        # the reader went away (`| head`): end quietly, and keep Python's own flush at exit quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except OSError as e:  # disk full, permissions, a folder that vanished: the user's to fix
+        where = f": {e.filename}" if e.filename else ""
+        print(f"dmp-drake: error: {e.strerror or e}{where}", file=sys.stderr)
     except KeyboardInterrupt:
-        print("dmp-drake: interrupted (training checkpoints after every update: rerun with "
-              "--resume to continue)", file=sys.stderr)
+        hint = getattr(args, "_interrupt_hint", None)
+        print(f"dmp-drake: interrupted{'; ' + hint if hint else ''}", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - anything else is a bug: show it whole
+        traceback.print_exc()
+        print("dmp-drake: internal error: the traceback above is a bug in dmp-drake; please "
+              "report it", file=sys.stderr)
+        return 1
     return 2
 
 

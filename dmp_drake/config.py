@@ -6,7 +6,8 @@ movement primitive lives here.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import math
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -59,3 +60,24 @@ class DmpConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d) -> "DmpConfig":
+        """A config from JSON-like data, every field type-checked (ValueError otherwise)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a DMP configuration must be an object, got {type(d).__name__}")
+        kinds = {f.name: f.type for f in fields(cls)}
+        unknown = sorted(set(d) - set(kinds))
+        if unknown:
+            raise ValueError(f"unknown DMP configuration keys {unknown}")
+        for name, value in d.items():
+            want_int = kinds[name] in (int, "int")
+            ok = isinstance(value, int) if want_int else isinstance(value, (int, float))
+            if isinstance(value, bool) or not ok or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"DMP configuration {name!r} must be a positive "
+                                 f"{'integer' if want_int else 'number'}, got {value!r}")
+        if not 0 < d.get("phase_at_end", 0.5) < 1 or not 0 < d.get("f2_shaping_fraction", 0.5) <= 1:
+            raise ValueError("phase_at_end must lie in (0, 1) and f2_shaping_fraction in (0, 1]")
+        if not 2 <= d.get("n_f2", 2) <= 1000 or not 1 <= d.get("n_f1", 1) <= 1000:
+            raise ValueError("n_f1 must lie in [1, 1000] and n_f2 in [2, 1000]")
+        return cls(**{k: (v if kinds[k] in (int, "int") else float(v)) for k, v in d.items()})

@@ -214,7 +214,29 @@ def _assign(out: Outcome, idx, sub: Outcome) -> None:
 _WORKER = threading.local()  # one engine per process (and per thread, for thread pools)
 
 
-def _init_worker(kwargs: dict) -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to SIGKILL this worker when its parent dies (prctl PR_SET_PDEATHSIG).
+
+    Without it a SIGKILLed or OOM-killed parent leaves its pool workers running. Where prctl
+    is not available (not Linux) nothing happens. The parent may have died before the call:
+    then the worker is already orphaned and leaves at once.
+    """
+    try:
+        import ctypes
+        import signal
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _init_worker(kwargs: dict, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
+        import signal
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     _WORKER.engine = RolloutEngine(**kwargs)
     _WORKER.kwargs = kwargs
 
@@ -225,8 +247,34 @@ def _run_in_worker(batch: Batch, with_violations: bool, kwargs: dict) -> Outcome
     return _WORKER.engine.run(batch, with_violations=with_violations)
 
 
+def available_cores() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else os.cpu_count() or 1)
+
+
 def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    return available_cores()
+
+
+def max_workers() -> int:
+    """The most worker processes any command starts: twice the cores this process may use.
+
+    More only adds memory (each worker holds its own Drake Diagrams, ~130 MB) and no speed.
+    """
+    return 2 * available_cores()
+
+
+def check_workers(workers: int | None) -> int:
+    """``workers`` (None: the default) validated against 1 <= N <= :func:`max_workers`."""
+    from .errors import UsageError
+    if workers is None:
+        return default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)):
+        raise UsageError(f"workers must be an integer, got {workers!r}")
+    if not 1 <= workers <= max_workers():
+        raise UsageError(f"workers must lie in [1, {max_workers()}] (twice the "
+                         f"{available_cores()} cores here), got {workers}")
+    return int(workers)
 
 
 class ParallelEngine:
@@ -239,14 +287,17 @@ class ParallelEngine:
 
     def __init__(self, *, workers: int | None = None, executor: Executor | None = None,
                  **engine_kwargs):
-        self.workers = workers or getattr(executor, "_max_workers", None) or default_workers()
+        if workers is None and executor is not None:
+            workers = getattr(executor, "_max_workers", None)
+        self.workers = check_workers(workers) if executor is None else int(workers or 1)
         self.engine_kwargs = engine_kwargs
         self.local = RolloutEngine(**engine_kwargs)
         self._own_executor = executor is None and self.workers > 1
         if self._own_executor:
             import multiprocessing as mp
             executor = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"),
-                                           initializer=_init_worker, initargs=(engine_kwargs,))
+                                           initializer=_init_worker,
+                                           initargs=(engine_kwargs, os.getpid()))
         self.executor = executor
 
     @property
@@ -264,13 +315,19 @@ class ParallelEngine:
                    for c in chunks]
         return Outcome.concatenate([f.result() for f in futures])
 
-    def close(self) -> None:
+    def close(self, *, abort: bool = False) -> None:
+        """Shut the worker pool down; ``abort`` kills the workers instead of waiting for them."""
         if self._own_executor and self.executor is not None:
-            self.executor.shutdown()
+            if abort:
+                for proc in list(getattr(self.executor, "_processes", {}).values()):
+                    proc.kill()
+                self.executor.shutdown(wait=False, cancel_futures=True)
+            else:
+                self.executor.shutdown()
             self.executor = None
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, *exc):
+        self.close(abort=exc_type is not None)

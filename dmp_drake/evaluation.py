@@ -8,8 +8,8 @@ Per rollout: error at T, hold error at T + 1 s, largest joint-limit violation.
 from __future__ import annotations
 
 import csv
+import io
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,11 +17,30 @@ from pathlib import Path
 import numpy as np
 
 from .engine import Batch, Outcome, ParallelEngine
-from .weights import TrainedWeights, display_path, load_weights
+from .errors import UsageError
+from .files import NpzError, OutputLock, StagedFolder, atomic_write_text, dumps_strict, read_npz
+from .weights import TrainedWeights, WeightsError, display_path, protocol_name
 
 PAPER_CLAIM_M = 0.010
 TARGET_M = 0.002
 EVAL_LOADS_KG = (0.300, 0.375, 0.450, 0.525, 0.600)
+
+
+MAX_EVALUATION_GOALS = 100_000
+
+
+def _resample(axis, step_m: float, name: str) -> np.ndarray:
+    """Points every ``step_m`` from the axis' first to its last node; the step must divide
+    every node spacing, so the resampled grid contains the trained nodes."""
+    a = np.asarray(axis, dtype=float)
+    if not (np.isfinite(step_m) and step_m > 0):
+        raise UsageError(f"grid step must be a finite number > 0, got {step_m}")
+    gaps = np.diff(a) / step_m
+    if np.any(np.abs(gaps - np.round(gaps)) > 1e-6) or np.any(np.round(gaps) < 1):
+        raise UsageError(f"a {1e3 * step_m:g} mm step does not divide the {name} node spacing "
+                         f"({', '.join(f'{1e3 * d:g}' for d in np.unique(np.round(np.diff(a), 9)))} mm)")
+    n = int(round((a[-1] - a[0]) / step_m)) + 1
+    return np.linspace(a[0], a[-1], n)
 
 
 @dataclass
@@ -40,14 +59,20 @@ def evaluation_grid(weights: TrainedWeights, step_m: float = 0.010,
                     loads_kg=EVAL_LOADS_KG) -> EvaluationGrid:
     """Goals every ``step_m`` over the trained grid (ends included) x ``loads_kg``."""
     g = weights.grid
-    if step_m <= 0:
-        raise ValueError(f"grid step must be > 0, got {step_m}")
-    xs = np.linspace(g.xs[0], g.xs[-1], int(round((g.xs[-1] - g.xs[0]) / step_m)) + 1)
-    ys = np.linspace(g.ys[0], g.ys[-1], int(round((g.ys[-1] - g.ys[0]) / step_m)) + 1)
-    loads = np.asarray(loads_kg, dtype=float)
+    axes = [_resample(a, step_m, name) for a, name in ((g.xs, "x"), (g.ys, "y"))]
+    xs, ys = axes
+    if len(xs) * len(ys) > MAX_EVALUATION_GOALS:
+        raise UsageError(f"a {1e3 * step_m:g} mm step gives {len(xs) * len(ys)} goals, more "
+                         f"than the {MAX_EVALUATION_GOALS} allowed")
+    loads = np.asarray(loads_kg, dtype=float).ravel()
+    if loads.size == 0 or not np.all(np.isfinite(loads)):
+        raise UsageError("evaluation loads must be finite numbers")
+    if np.unique(loads).size != loads.size:
+        raise UsageError(f"evaluation loads repeat: {loads.tolist()}")
+    loads = np.sort(loads)
     for m in loads:
         if not g.loads_kg[0] - 1e-12 <= m <= g.loads_kg[-1] + 1e-12:
-            raise ValueError(f"evaluation load {m} kg is outside the trained range "
+            raise UsageError(f"evaluation load {m} kg is outside the trained range "
                              f"[{g.loads_kg[0]}, {g.loads_kg[-1]}] kg")
     mx, my, ml = np.meshgrid(xs, ys, loads, indexing="ij")
     order = np.lexsort((mx.ravel(), my.ravel(), ml.ravel()))  # by load, then y, then x
@@ -94,14 +119,15 @@ def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome) -> di
         meets_target=bool(max(out.error_m.max(), out.hold_error_m.max()) <= TARGET_M
                           and out.joint_limit_violation_rad.max() <= 0.0),
         weights=display_path(weights.path) if weights.path else None,
-        protocol=meta.get("protocol", {}).get("name"),
+        protocol=protocol_name(meta),
         seed=meta.get("seed"), training_command=meta.get("command"),
         grid_step_m=round(float(grid.xs[1] - grid.xs[0]), 9) if len(grid.xs) > 1 else None,
         loads_kg=grid.loads.tolist(), per_load=per_load)
 
 
 def write_csv(path: Path, grid: EvaluationGrid, out: Outcome) -> None:
-    with open(path, "w", newline="") as f:
+    f = io.StringIO(newline="")
+    if True:
         w = csv.writer(f)
         w.writerow(["goal_x_m", "goal_y_m", "load_kg", "final_x_m", "final_y_m", "error_m",
                     "hold_x_m", "hold_y_m", "hold_error_m", "joint_limit_violation_rad", "ok"])
@@ -112,6 +138,7 @@ def write_csv(path: Path, grid: EvaluationGrid, out: Outcome) -> None:
                         *(f"{v:.7f}" for v in out.hold_position_m[i]),
                         f"{out.hold_error_m[i]:.7e}",
                         f"{out.joint_limit_violation_rad[i]:.3e}", int(out.ok[i])])
+    atomic_write_text(path, f.getvalue())
 
 
 def table(summary: dict) -> str:
@@ -155,65 +182,75 @@ learning curves).
 """
 
 
-def reproduce(weights: TrainedWeights, out_dir: Path, *, step_m=0.010, loads_kg=EVAL_LOADS_KG,
-              workers=None, quiet=False) -> dict:
+OUTPUT_FILES = ("rollouts.csv", "summary.json", "report.md", "error_surfaces.png",
+                "hold_error_surfaces.png", "error_vs_load.png", "learning_curves.png")
+
+
+def learning_curves_of(weights: TrainedWeights) -> dict | None:
+    """The learning curves stored beside the weights (None if there are none)."""
+    if weights.path is None:
+        return None
+    path = weights.path.with_name(weights.path.stem + "_curves.npz")
+    if not path.exists():
+        return None
+    try:
+        curves = read_npz(path, {"f1": "f", "f2": "f"}, optional=("f1", "f2"))
+    except NpzError as e:
+        raise WeightsError(f"learning curves {e}") from None
+    for k, c in curves.items():
+        if c.ndim != 3 or c.shape[-1] != 3:
+            raise WeightsError(f"learning curves {path}: {k!r} must be (runs, updates, 3), "
+                               f"got {c.shape}")
+    return curves or None
+
+
+def reproduce(weights: TrainedWeights | None, out_dir: Path, *, step_m=0.010,
+              loads_kg=EVAL_LOADS_KG, workers=None, train=None) -> dict:
+    """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
+
+    Everything is checked before the first rollout (grid step, loads, learning curves, that
+    ``out_dir`` can be owned and written); the files are written into a temporary folder
+    beside ``out_dir`` and swapped into place at the end, so ``out_dir`` holds the previous
+    complete set or the new one, never a mix. ``train(folder) -> TrainedWeights`` (for
+    ``--retrain``) trains into ``out_dir/weights`` first. Returns the summary.
+    """
+    from .engine import check_workers
     from .plots import plot_error_surfaces, plot_error_vs_load, plot_learning_curves
-    out_dir.mkdir(parents=True, exist_ok=True)
-    grid = evaluation_grid(weights, step_m, loads_kg)
-    t0 = time.perf_counter()
-    out = evaluate(weights, grid, workers=workers)
-    seconds = time.perf_counter() - t0
-    summary = summarise(weights, grid, out)
+    check_workers(workers)
+    out_dir = Path(out_dir)
+    if weights is not None:
+        grid = evaluation_grid(weights, step_m, loads_kg)
+        curves = learning_curves_of(weights)
+    with OutputLock(out_dir, what="reproduce"):
+        staged = StagedFolder(out_dir)
+        tmp = staged.prepare()
+        try:
+            if train is not None:
+                weights = train(tmp / "weights")
+                grid = evaluation_grid(weights, step_m, loads_kg)
+                curves = learning_curves_of(weights)
+            t0 = time.perf_counter()
+            out = evaluate(weights, grid, workers=workers)
+            seconds = time.perf_counter() - t0
+            summary = summarise(weights, grid, out)
+            summary["evaluation_seconds"] = round(seconds, 2)
+            if train is not None:  # the weights now live in out_dir/weights
+                summary["weights"] = display_path(out_dir / "weights" / weights.path.name)
+            write_csv(tmp / "rollouts.csv", grid, out)
+            atomic_write_text(tmp / "summary.json", dumps_strict(summary, indent=2))
+            plot_error_surfaces(grid, out.error_m, weights.grid, tmp / "error_surfaces.png",
+                                title="distance to target at T")
+            plot_error_surfaces(grid, out.hold_error_m, weights.grid,
+                                tmp / "hold_error_surfaces.png",
+                                title="distance to target at T + 1 s")
+            plot_error_vs_load(grid, out, tmp / "error_vs_load.png")
+            if curves is not None:
+                plot_learning_curves(curves, tmp / "learning_curves.png")
+            atomic_write_text(tmp / "report.md", report(summary, seconds))
+            summary["files"] = sorted(p.name for p in tmp.iterdir() if not p.name.startswith("."))
+            staged.commit()
+        except BaseException:
+            staged.abort()
+            raise
     summary["evaluation_seconds"] = round(seconds, 2)
-    write_csv(out_dir / "rollouts.csv", grid, out)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_error_surfaces(grid, out.error_m, weights.grid, out_dir / "error_surfaces.png",
-                        title="distance to target at T")
-    plot_error_surfaces(grid, out.hold_error_m, weights.grid, out_dir / "hold_error_surfaces.png",
-                        title="distance to target at T + 1 s")
-    plot_error_vs_load(grid, out, out_dir / "error_vs_load.png")
-    curves_path = weights.path.with_name(weights.path.stem + "_curves.npz") if weights.path else None
-    if curves_path is not None and curves_path.exists():
-        with np.load(curves_path) as c:
-            plot_learning_curves({k: c[k] for k in c.files}, out_dir / "learning_curves.png")
-    (out_dir / "report.md").write_text(report(summary, seconds))
-    if not quiet:
-        print(table(summary))
-        print(f"\nmax error at T {1e3 * summary['max_error_m']:.3f} mm, at T + 1 s "
-              f"{1e3 * summary['max_hold_error_m']:.3f} mm, largest joint-limit violation "
-              f"{summary['max_joint_limit_violation_rad']:.2e} rad ({len(grid)} rollouts in "
-              f"{seconds:.1f} s); paper: <= 10 mm, target: <= 2 mm")
-        print(f"wrote {out_dir}/: rollouts.csv, summary.json, report.md, error_surfaces.png, "
-              f"hold_error_surfaces.png, error_vs_load.png")
     return summary
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--out", default="results", help="output folder (default results/)")
-    p.add_argument("--weights", metavar="PATH", help="weights .npz (default: shipped weights)")
-    p.add_argument("--retrain", action="store_true", help="train first (see --protocol)")
-    p.add_argument("--protocol", default="fast", help="training protocol for --retrain")
-    p.add_argument("--seed", type=int, default=0, help="training seed for --retrain")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
-    p.add_argument("--step-mm", type=float, default=10.0, help="goal spacing (default 10 mm)")
-    p.add_argument("--loads", type=float, nargs="+", default=list(EVAL_LOADS_KG),
-                   metavar="KG", help="evaluation loads (default 0.3 0.375 0.45 0.525 0.6)")
-
-
-def main(args) -> int:
-    out_dir = Path(args.out)
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if args.retrain:
-        import shlex
-        from .training import PROTOCOLS, Trainer
-        if args.protocol not in PROTOCOLS:
-            raise ValueError(f"unknown protocol {args.protocol!r}; choose from {sorted(PROTOCOLS)}")
-        command = "dmp-drake " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        weights = Trainer(PROTOCOLS[args.protocol], out_dir / "weights", seed=args.seed,
-                          workers=args.workers, command=command).train()
-    else:
-        weights = load_weights(args.weights)
-    reproduce(weights, out_dir, step_m=args.step_mm / 1e3, loads_kg=args.loads,
-              workers=args.workers)
-    return 0

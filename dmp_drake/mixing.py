@@ -12,8 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import DmpDrakeError
 
-class OutsideGridError(ValueError):
+
+class OutsideGridError(DmpDrakeError, ValueError):
     """A query lies outside the trained grid and extrapolation was not asked for."""
 
 

@@ -38,6 +38,13 @@ VIOLATION_COST_PER_RAD = 1e4
 RUNNING_VIOLATION_COST = 1e6  # per rad^2 s
 
 
+def cost_constants() -> dict:
+    """The constants of the cost, recorded in checkpoints (a change invalidates a resume)."""
+    return dict(terminal="e(T) + e(T + hold) + mean hold error, mm",
+                violation_cost_per_rad=VIOLATION_COST_PER_RAD,
+                running_violation_cost_per_rad2_s=RUNNING_VIOLATION_COST)
+
+
 def terminal_cost_mm(outcome: Outcome) -> np.ndarray:
     return (MM * (outcome.error_m + outcome.hold_error_m + outcome.settle_error_m)
             + VIOLATION_COST_PER_RAD * outcome.joint_limit_violation_rad)

@@ -14,29 +14,35 @@ Protocols (SPEC section 3):
 
 Rollouts per update: 10 (5 new + the best 5 of the previous update); one more, noise-free,
 rollout per optimiser and update measures the learning curve and keeps the best weights seen.
-A checkpoint is written atomically after every update; ``--resume`` continues from it and ends
-with the same weights as an uninterrupted run with the same seed.
+
+Checkpoints: after every update, ``NAME.checkpoint.npz`` is written atomically (arrays as npz
+members, the rest as a JSON member; no pickle, see :mod:`dmp_drake.files`). It records every
+input that shapes the result (protocol and budgets, seed, DMP configuration, grid, cost
+constants, the f1 it started from), and ``resume=True`` refuses a checkpoint whose inputs differ.
+A resumed run ends with the same weights, bit for bit, as an uninterrupted one. A training
+holds an exclusive lock on its output folder for its whole run.
 """
 
 from __future__ import annotations
 
-import json
-import pickle
-import shlex
+import hashlib
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from . import tasks
 from .config import DmpConfig
 from .engine import Batch, Outcome, ParallelEngine
+from .errors import CheckpointError, OutputError, TrainingError
+from .files import NpzError, atomic_write, load_tree, save_tree
 from .mixing import PAPER_GRID, NodeGrid
 from .pi2 import Pi2
-from .tasks import CostSampling, F1Task, F2Task, f1_training_cases, static_f2, terminal_cost_mm
-from .weights import DEFAULT_WEIGHTS_NAME, TrainedWeights, atomic_write
+from .tasks import CostSampling, F1Task, F2Task, f1_training_cases, static_f2
+from .weights import TrainedWeights
 
 
 @dataclass(frozen=True)
@@ -62,8 +68,48 @@ PROTOCOLS = {
 }
 
 
-class TrainingError(RuntimeError):
-    pass
+__all__ = ["PROTOCOLS", "Protocol", "Trainer", "TrainingError", "CheckpointError", "run_lockstep",
+           "weights_stem"]
+
+
+def weights_stem(protocol_name: str) -> str:
+    """File stem of a protocol's weights: ``paper_grid``, ``fast_grid``, ``fast-custom_grid``."""
+    safe = "".join(c if c.isalnum() else "-" for c in protocol_name)
+    return f"{safe}_grid"
+
+
+class _LineProgress:
+    """Progress for logs: one line every ``every_s`` seconds when stderr is not a terminal."""
+
+    def __init__(self, total: int, initial: int, desc: str, every_s: float = 5.0):
+        self.total, self.n, self.desc, self.every_s = total, initial, desc, every_s
+        self.t0 = self.last = time.perf_counter()
+        self.postfix = ""
+        self.rollouts = 0
+
+    def update(self, k: int = 1, rollouts: int = 0) -> None:
+        self.n += k
+        self.rollouts += rollouts
+        now = time.perf_counter()
+        if now - self.last >= self.every_s or self.n == self.total:
+            self.last = now
+            rate = self.rollouts / max(now - self.t0, 1e-9)
+            print(f"{self.desc}: {self.n}/{self.total} updates, {rate:.0f} rollouts/s"
+                  f"{', ' + self.postfix if self.postfix else ''}", file=sys.stderr, flush=True)
+
+    def set_postfix(self, **kw) -> None:
+        self.postfix = ", ".join(f"{k} {v}" for k, v in kw.items())
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, initial: int, desc: str):
+    if sys.stderr is not None and sys.stderr.isatty():
+        from tqdm import tqdm
+        return tqdm(total=total, initial=initial, desc=desc, unit="update", file=sys.stderr,
+                    dynamic_ncols=True)
+    return _LineProgress(total, initial, desc)
 
 
 @dataclass
@@ -86,11 +132,8 @@ class Job:
 def run_lockstep(jobs: list[Job], engine, updates: int, *, desc: str, start_update: int = 0,
                  on_update=None, stop_after: int | None = None) -> int:
     """Advance all jobs from ``start_update`` to ``updates``; returns the updates completed."""
-    from tqdm import tqdm
-
     done = start_update
-    bar = tqdm(total=updates, initial=start_update, desc=desc, unit="update", file=sys.stderr,
-               disable=None, dynamic_ncols=True)
+    bar = _progress(updates, start_update, desc)
     try:
         for u in range(start_update, updates + 1):
             final = u == updates  # last pass only evaluates the final weights
@@ -112,10 +155,13 @@ def run_lockstep(jobs: list[Job], engine, updates: int, *, desc: str, start_upda
             if final:
                 break
             done = u + 1
-            bar.update(1)
             best = np.array([j.curve[-1][1] for j in jobs])
             bar.set_postfix(max_err_mm=f"{1e3 * best.max():.2f}",
                             median_err_mm=f"{1e3 * np.median(best):.2f}")
+            if isinstance(bar, _LineProgress):
+                bar.update(1, rollouts=sum(sizes))
+            else:
+                bar.update(1)
             if on_update is not None:
                 on_update(done)
             if stop_after is not None and done >= stop_after and done < updates:
@@ -142,17 +188,21 @@ class Trainer:
 
     protocol: Protocol
     out_dir: Path
-    name: str = DEFAULT_WEIGHTS_NAME
+    name: str | None = None  # file stem; default: weights_stem(protocol.name)
     seed: int = 0
     workers: int | None = None
     grid: NodeGrid = PAPER_GRID
     config: DmpConfig = field(default_factory=DmpConfig)
     command: str = ""
     executor: object = None
+    force: bool = False  # overwrite finished weights / write into the package's models/
 
     def __post_init__(self):
         self.out_dir = Path(self.out_dir)
-        self.checkpoint_path = self.out_dir / f"{self.name}.checkpoint.pkl"
+        if self.name is None:
+            self.name = weights_stem(self.protocol.name)
+        self.checkpoint_path = self.out_dir / f"{self.name}.checkpoint.npz"
+        self.weights_path = self.out_dir / f"{self.name}.npz"
 
     # -- phases ------------------------------------------------------------------------------
     def _sampling(self, engine) -> CostSampling:
@@ -190,45 +240,98 @@ class Trainer:
         return jobs
 
     # -- checkpoints -------------------------------------------------------------------------
-    def _save_checkpoint(self, state: dict) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write(self.checkpoint_path, lambda f: pickle.dump(state, f))
+    def inputs(self, only: str, f1_init: np.ndarray | None) -> dict:
+        """Everything that shapes the result; a checkpoint resumes only under equal inputs."""
+        f1_source = None
+        if f1_init is not None:
+            a = np.ascontiguousarray(f1_init, dtype=float)
+            f1_source = hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()
+        return dict(protocol=asdict(self.protocol), seed=self.seed, config=self.config.to_dict(),
+                    grid=dict(xs=list(self.grid.xs), ys=list(self.grid.ys),
+                              loads_kg=list(self.grid.loads_kg)),
+                    cost=tasks.cost_constants(), only=only, f1_source_sha256=f1_source,
+                    name=self.name)
 
-    def _load_checkpoint(self) -> dict | None:
-        if not self.checkpoint_path.exists():
-            return None
+    def _save_checkpoint(self, state: dict) -> None:
+        save_tree(self.checkpoint_path, state)
+
+    def _load_checkpoint(self, inputs: dict) -> dict:
         try:
-            with open(self.checkpoint_path, "rb") as f:
-                state = pickle.load(f)
-        except Exception as e:  # noqa: BLE001 - any unpickling failure means a corrupt file
-            raise TrainingError(f"checkpoint {self.checkpoint_path} is corrupt: {e}") from None
-        want = dict(protocol=asdict(self.protocol), seed=self.seed, config=self.config.to_dict())
-        have = {k: state.get(k) for k in want}
-        if have != want:
-            raise TrainingError(f"checkpoint {self.checkpoint_path} was made with different "
-                                f"settings {have}; use another --out or drop --resume")
+            state = load_tree(self.checkpoint_path)
+        except NpzError as e:
+            raise CheckpointError(f"checkpoint {e}; move it away or pass --restart") from None
+        if not isinstance(state, dict) or not isinstance(state.get("inputs"), dict):
+            raise CheckpointError(f"checkpoint {self.checkpoint_path} is corrupt (no inputs "
+                                  "record); move it away or pass --restart")
+        have = state["inputs"]
+        if have != _jsonable(inputs):
+            diff = sorted(k for k in set(have) | set(inputs)
+                          if have.get(k) != _jsonable(inputs).get(k))
+            raise CheckpointError(f"checkpoint {self.checkpoint_path} was made with different "
+                                  f"settings ({', '.join(diff)}); use another --out or the "
+                                  "original settings")
         return state
+
+    def _check_output(self, resume: bool, restart: bool) -> None:
+        from .arm import models_dir
+        out = self.out_dir.resolve()
+        package = models_dir().resolve()
+        if not self.force and (out == package or package in out.parents):
+            raise OutputError(f"--out {self.out_dir} lies in the package's models/ folder (the "
+                              "shipped weights); pass --force to write there")
+        if self.weights_path.exists() and not self.force:
+            raise OutputError(f"{self.weights_path} exists; choose another --out or pass --force "
+                              "to overwrite it")
+        if resume and restart:
+            raise TrainingError("--resume and --restart exclude each other")
+        if resume and not self.checkpoint_path.exists():
+            raise CheckpointError(f"--resume: no checkpoint {self.checkpoint_path} to continue")
+        if not resume and self.checkpoint_path.exists() and not restart:
+            raise CheckpointError(f"{self.checkpoint_path} holds an unfinished training; pass "
+                                  "--resume to continue it or --restart to discard it")
 
     @staticmethod
     def _jobs_state(jobs: list[Job]) -> list[dict]:
-        return [dict(key=j.key, pi2=j.pi2.state_dict(), best_theta=j.best_theta,
-                     best_cost=j.best_cost, curve=list(j.curve)) for j in jobs]
+        return [dict(key=list(j.key), pi2=j.pi2.state_dict(), best_theta=j.best_theta,
+                     best_cost=j.best_cost, curve=[list(c) for c in j.curve]) for j in jobs]
 
     @staticmethod
-    def _restore_jobs(jobs: list[Job], states: list[dict]) -> None:
-        if [j.key for j in jobs] != [tuple(s["key"]) for s in states]:
-            raise TrainingError("checkpoint holds other PI2 runs (another grid or trial count); "
-                                "use another --out or drop --resume")
-        for j, s in zip(jobs, states):
-            j.pi2.load_state_dict(s["pi2"])
-            j.best_theta, j.best_cost, j.curve = s["best_theta"], s["best_cost"], list(s["curve"])
+    def _restore_jobs(jobs: list[Job], states) -> None:
+        if not isinstance(states, list) or [list(j.key) for j in jobs] != [
+                s.get("key") if isinstance(s, dict) else None for s in states]:
+            raise CheckpointError("checkpoint holds other PI2 runs (another grid or trial "
+                                  "count); use another --out or pass --restart")
+        try:
+            for j, s in zip(jobs, states):
+                j.pi2.load_state_dict(s["pi2"])
+                j.best_theta = None if s["best_theta"] is None else np.array(s["best_theta"])
+                j.best_cost = float(s["best_cost"])
+                j.curve = [tuple(float(v) for v in c) for c in s["curve"]]
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"checkpoint is corrupt ({e}); pass --restart") from None
 
     # -- main ----------------------------------------------------------------------------------
-    def train(self, *, resume: bool = False, only: str = "all", f1_init: np.ndarray | None = None,
+    def train(self, *, resume: bool = False, restart: bool = False, only: str = "all",
+              f1_init: np.ndarray | None = None,
               stop_after_updates: int | None = None) -> TrainedWeights | None:
-        """Run the protocol. Returns the weights, or None if stopped early (checkpointed)."""
-        state = self._load_checkpoint() if resume else None
-        base = dict(protocol=asdict(self.protocol), seed=self.seed, config=self.config.to_dict())
+        """Run the protocol. Returns the weights, or None if stopped early (checkpointed).
+
+        Holds an exclusive lock on ``out_dir`` while it runs. ``resume`` continues from the
+        checkpoint (which must exist and match the inputs); without it an existing checkpoint
+        is refused unless ``restart`` discards it.
+        """
+        from .files import OutputLock
+        if only not in ("all", "f1", "f2"):
+            raise TrainingError(f"only must be 'all', 'f1' or 'f2', got {only!r}")
+        with OutputLock(self.out_dir, what="train"):
+            self._check_output(resume, restart)
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            return self._train(resume, only, f1_init, stop_after_updates)
+
+    def _train(self, resume, only, f1_init, stop_after_updates):
+        inputs = self.inputs(only, f1_init)
+        state = self._load_checkpoint(inputs) if resume else None
+        base = dict(inputs=inputs)
         t_start = time.perf_counter()
         with ParallelEngine(workers=self.workers, executor=self.executor,
                             config=self.config) as engine:
@@ -307,7 +410,7 @@ class Trainer:
             node_hold_error_m=None if node_errors is None else [e[1] for e in node_errors],
             created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
         weights = TrainedWeights(f1=f1, f2=f2, grid=self.grid, config=self.config, metadata=meta)
-        weights.save(self.out_dir / f"{self.name}.npz")
+        weights.save(self.weights_path)
         curves = {}
         if f1_curves is not None:
             curves["f1"] = np.asarray(f1_curves)
@@ -336,61 +439,7 @@ def _best_record(jobs, k):
     return best.curve[i][1], best.curve[i][2]
 
 
-# -- CLI ----------------------------------------------------------------------------------------
-def add_arguments(p) -> None:
-    p.add_argument("--protocol", choices=sorted(PROTOCOLS), default="fast",
-                   help="fast (default) or paper: 20 trials x 100 PI2 updates for f1 and each f2")
-    p.add_argument("--only", choices=("all", "f1", "f2"), default="all",
-                   help="train f1, the f2 grid (needs --f1-from), or both (default)")
-    p.add_argument("--f1-from", metavar="PATH", help="take f1 from these weights (for --only f2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all exploration noise (default 0)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
-    p.add_argument("--out", default="models/weights", help="output folder (default models/weights)")
-    p.add_argument("--name", default=DEFAULT_WEIGHTS_NAME, help="weights file stem")
-    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.add_argument("--f1-trials", type=int, help="override the protocol's f1 trials")
-    p.add_argument("--f1-updates", type=int, help="override the protocol's f1 updates")
-    p.add_argument("--f2-trials", type=int, help="override the protocol's f2 trials")
-    p.add_argument("--f2-updates", type=int, help="override the protocol's f2 updates")
-    p.add_argument("--episodic", action="store_true", help="PI^BB (total cost only) instead of PI2")
-
-
-def protocol_from_args(args) -> Protocol:
-    proto = PROTOCOLS[args.protocol]
-    overrides = {k: getattr(args, k) for k in ("f1_trials", "f1_updates", "f2_trials", "f2_updates")
-                 if getattr(args, k) is not None}
-    for k, v in overrides.items():
-        if v < 1:
-            raise ValueError(f"--{k.replace('_', '-')} must be >= 1, got {v}")
-    if args.episodic:
-        overrides["episodic"] = True
-    if overrides:
-        proto = replace(proto, name=f"{proto.name}+custom", **overrides)
-    return proto
-
-
-def main(args) -> int:
-    from .weights import load_weights
-    proto = protocol_from_args(args)
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    f1_init = None
-    if args.f1_from:
-        f1_init = load_weights(args.f1_from).f1
-    elif args.only == "f2":
-        raise ValueError("--only f2 needs --f1-from PATH (the f1 to train the grid with)")
-    command = "dmp-drake " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    trainer = Trainer(proto, Path(args.out), name=args.name, seed=args.seed,
-                      workers=args.workers, command=command)
-    t0 = time.perf_counter()
-    weights = trainer.train(resume=args.resume, only=args.only, f1_init=f1_init)
-    meta = weights.metadata
-    print(f"wrote {weights.path} ({proto.name} protocol, seed {args.seed}, "
-          f"{time.perf_counter() - t0:.0f} s)")
-    if meta.get("node_error_m"):
-        e = np.array(meta["node_error_m"]) * 1e3
-        hold = np.array(meta["node_hold_error_m"]) * 1e3
-        print(f"per-node error at T: max {e.max():.3f} mm, median {np.median(e):.3f} mm; "
-              f"at T + 1 s: max {hold.max():.3f} mm")
-    print(json.dumps({"weights": str(weights.path), "protocol": proto.name, "seed": args.seed}))
-    return 0
+def _jsonable(value):
+    """``value`` as it reads back from a checkpoint's JSON (tuples become lists)."""
+    import json
+    return json.loads(json.dumps(value))

@@ -10,20 +10,23 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .config import DmpConfig
+from .errors import DmpDrakeError
+from .files import NpzError, atomic_write, atomic_write_text, read_npz
 from .mixing import NodeGrid
+
+__all__ = ["TrainedWeights", "WeightsError", "load_weights", "atomic_write", "default_weights_path",
+           "display_path", "DEFAULT_WEIGHTS_NAME"]
 
 DEFAULT_WEIGHTS_NAME = "paper_grid"
 
 
-class WeightsError(ValueError):
+class WeightsError(DmpDrakeError, ValueError):
     """A weights file is missing, corrupt, or does not fit the model."""
 
 
@@ -68,27 +71,16 @@ class TrainedWeights:
         meta["grid"] = dict(xs=list(self.grid.xs), ys=list(self.grid.ys),
                             loads_kg=list(self.grid.loads_kg))
         atomic_write(path, lambda f: np.savez(f, **arrays))
-        atomic_write(path.with_suffix(".json"),
-                     lambda f: f.write(json.dumps(meta, indent=2, sort_keys=True).encode()))
+        atomic_write_text(path.with_suffix(".json"),
+                          json.dumps(_finite_json(meta), indent=2, sort_keys=True,
+                                     allow_nan=False))
         self.path = path
         return path
 
 
-def atomic_write(path: Path, write) -> None:
-    """Write through ``write(binary_file)`` to a temp file in the same folder, then rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def _finite_json(value):
+    from .files import strict_json
+    return strict_json(value)
 
 
 def display_path(path) -> str:
@@ -106,36 +98,89 @@ def default_weights_path() -> Path:
     return models_dir() / "weights" / f"{DEFAULT_WEIGHTS_NAME}.npz"
 
 
+#: Metadata keys whose type is checked on load (JSON of any shape may arrive).
+_META_TYPES = {"seed": (int, type(None)), "command": (str, type(None)),
+               "package_version": (str, type(None)), "protocol": (dict, type(None)),
+               "dmp_config": (dict,), "grid": (dict,)}
+#: Arrays of a weights file: exactly these are opened, real floats only.
+_MEMBERS = {"f1_weights": "f", "f2_weights": "f", "grid_xs": "f", "grid_ys": "f",
+            "grid_loads_kg": "f"}
+#: A weights file is kilobytes; anything near this is not one of ours.
+_MAX_MEMBER_BYTES = 64 * 2**20
+
+
+def _check_metadata(meta, meta_path) -> dict:
+    if not isinstance(meta, dict):
+        raise WeightsError(f"weights metadata {meta_path} must be a JSON object, got "
+                           f"{type(meta).__name__}")
+    for key, types in _META_TYPES.items():
+        if key in meta and not isinstance(meta[key], types) or (
+                key in meta and isinstance(meta[key], bool)):
+            raise WeightsError(f"weights metadata {meta_path}: {key!r} has the wrong type "
+                               f"({type(meta[key]).__name__})")
+    for key in ("dmp_config", "grid"):
+        if key not in meta:
+            raise WeightsError(f"weights metadata {meta_path} lacks {key!r}")
+    proto = meta.get("protocol")
+    if proto is not None and not isinstance(proto.get("name"), str):
+        raise WeightsError(f"weights metadata {meta_path}: protocol needs a string 'name'")
+    return meta
+
+
 def load_weights(path: str | os.PathLike | None = None) -> TrainedWeights:
-    """Load and validate a weights file (default: the shipped ``models/weights/paper_grid``)."""
+    """Load and validate a weights file (default: the shipped ``models/weights/paper_grid``).
+
+    ``path`` is taken as given and must name the ``.npz``; its metadata is the ``.json`` beside
+    it. Only the expected arrays are opened, each checked for dtype (real floats) and size
+    before it is read; the metadata's grid and configuration must agree with the arrays.
+    """
     path = Path(path) if path is not None else default_weights_path()
     if path.suffix != ".npz":
-        path = path.with_suffix(".npz")
+        raise WeightsError(f"weights file {path} must be a .npz (its metadata is the .json "
+                           "beside it)")
     meta_path = path.with_suffix(".json")
     if not path.exists():
         raise WeightsError(f"weights file {path} does not exist")
     if not meta_path.exists():
         raise WeightsError(f"weights metadata {meta_path} is missing (it records the protocol)")
     try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        if meta_path.stat().st_size > 16 * 2**20:
+            raise WeightsError(f"weights metadata {meta_path} is too large to be ours")
+        meta = json.loads(meta_path.read_text(), parse_constant=_no_constants)
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError, RecursionError) as e:
         raise WeightsError(f"weights metadata {meta_path} is corrupt: {e}") from None
+    except OSError as e:
+        raise WeightsError(f"weights metadata {meta_path} cannot be read: {e.strerror}") from None
+    meta = _check_metadata(meta, meta_path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
-        raise WeightsError(f"weights file {path} is corrupt: {e}") from None
-    missing = {"f1_weights", "f2_weights", "grid_xs", "grid_ys", "grid_loads_kg"} - set(arrays)
-    if missing:
-        raise WeightsError(f"weights file {path} lacks arrays {sorted(missing)}")
+        arrays = read_npz(path, _MEMBERS, max_member_bytes=_MAX_MEMBER_BYTES)
+    except NpzError as e:
+        raise WeightsError(f"weights file {e}" if str(e).startswith(str(path)) else str(e)) from None
     try:
-        config = DmpConfig(**meta.get("dmp_config", {}))
-        grid = NodeGrid(tuple(arrays["grid_xs"].tolist()), tuple(arrays["grid_ys"].tolist()),
-                        tuple(arrays["grid_loads_kg"].tolist()))
+        config = DmpConfig.from_dict(meta["dmp_config"])
+        axes = [arrays[k] for k in ("grid_xs", "grid_ys", "grid_loads_kg")]
+        if any(a.ndim != 1 for a in axes):
+            raise ValueError("grid axes must be 1-D")
+        grid = NodeGrid(*(tuple(a.tolist()) for a in axes))
     except (TypeError, ValueError) as e:
         raise WeightsError(f"weights file {path}: bad configuration or grid: {e}") from None
+    g = meta["grid"]
+    declared = [g.get(k) for k in ("xs", "ys", "loads_kg")]
+    if declared != [list(grid.xs), list(grid.ys), list(grid.loads_kg)]:
+        raise WeightsError(f"weights file {path}: the metadata's grid {g} differs from the "
+                           f"arrays' grid {[list(grid.xs), list(grid.ys), list(grid.loads_kg)]}")
     try:
         return TrainedWeights(f1=arrays["f1_weights"], f2=arrays["f2_weights"], grid=grid,
                               config=config, metadata=meta, path=path)
     except WeightsError as e:
         raise WeightsError(f"weights file {path}: {e}") from None
+
+
+def _no_constants(name):
+    raise ValueError(f"{name} is not JSON")
+
+
+def protocol_name(meta: dict) -> str | None:
+    """The protocol name recorded in weights metadata (None if absent)."""
+    proto = meta.get("protocol")
+    return proto.get("name") if isinstance(proto, dict) else None

@@ -29,8 +29,11 @@ def test_evaluate_json_fields_and_uncompensated_sag():
 @pytest.mark.parametrize("args, words", [
     (["--goal", "0.7", "0.0", "--load", "0.5"], "unreachable"),
     (["--goal", "0.1", "0.1", "--load", "0.5", "--extrapolate"], "joint2"),
-    (["--goal", "0.3", "0.0", "--load", "0"], "load must be > 0"),
-    (["--goal", "0.3", "0.0", "--load", "-1"], "load must be > 0"),
+    (["--goal", "0.3", "0.0", "--load", "0"], "must lie in (0, 100]"),
+    (["--goal", "0.3", "0.0", "--load", "-1"], "must lie in (0, 100]"),
+    (["--goal", "0.3", "0.0", "--load", "0.4", "--hold", "1e9"], "must lie in [0, 60]"),
+    (["--goal", "0.3", "0.0", "--load", "0.4", "--weights", "x.v2"], "must be a .npz"),
+    (["--goal", "0.3", "0.0", "--load", "0.4", "--plot", "/nonexistent/x.png"], "does not exist"),
     (["--goal", "0.3", "0.0", "--load", "nan"], "finite"),
     (["--goal", "0.3", "0.0"], "required"),
     (["--goal", "0.3", "0.0", "--load", "0.7"], "outside the trained grid"),
@@ -70,13 +73,14 @@ def test_train_command_writes_weights_with_its_metadata(tmp_path):
     p = run("train", "--f1-trials", "1", "--f1-updates", "1", "--f2-updates", "1",
             "--workers", "1", "--seed", "5", "--out", str(out))
     assert p.returncode == 0, p.stderr
-    meta = json.loads((out / "paper_grid.json").read_text())
+    stem = "fast-custom_grid"  # the file stem names the protocol
+    meta = json.loads((out / f"{stem}.json").read_text())
     assert meta["seed"] == 5 and meta["command"].startswith("dmp-drake train --f1-trials 1")
     assert meta["protocol"]["f2_updates"] == 1 and len(meta["node_error_m"]) == 36
-    assert (out / "paper_grid_learning_curves.png").exists()
-    assert not (out / "paper_grid.checkpoint.pkl").exists()
+    assert (out / f"{stem}_learning_curves.png").exists()
+    assert not (out / f"{stem}.checkpoint.npz").exists()
     p = run("evaluate", "--goal", "0.33", "0.01", "--load", "0.41", "--weights",
-            str(out / "paper_grid.npz"), "--json")
+            str(out / f"{stem}.npz"), "--json")
     assert p.returncode == 0 and json.loads(p.stdout)["ok"]
 
 

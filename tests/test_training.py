@@ -7,6 +7,7 @@ import pytest
 
 from dmp_drake.engine import ParallelEngine
 from dmp_drake.mixing import NodeGrid
+from dmp_drake.errors import CheckpointError
 from dmp_drake.training import PROTOCOLS, Trainer, TrainingError, run_lockstep
 from dmp_drake.weights import load_weights
 
@@ -36,9 +37,9 @@ def test_interrupted_and_resumed_training_equals_uninterrupted(tmp_path):
         only="f2", f1_init=f1, resume=True)
     np.testing.assert_array_equal(a.f2, b.f2)
     assert not b_trainer.checkpoint_path.exists()  # removed once the weights are written
-    w = load_weights(tmp_path / "b" / "paper_grid.npz")
+    w = load_weights(tmp_path / "b" / "test_grid.npz")  # the stem names the protocol
     assert w.metadata["seed"] == 0 and w.metadata["protocol"]["name"] == "test"
-    assert (tmp_path / "b" / "paper_grid_learning_curves.png").stat().st_size > 10_000
+    assert (tmp_path / "b" / "test_grid_learning_curves.png").stat().st_size > 10_000
 
 
 def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path):
@@ -48,6 +49,26 @@ def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path):
     other = Trainer(proto, tmp_path, grid=TINY_GRID, workers=1, seed=7)
     with pytest.raises(TrainingError, match="different settings"):
         other.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)
-    t.checkpoint_path.write_bytes(b"not a pickle")
-    with pytest.raises(TrainingError, match="corrupt"):
+    with pytest.raises(TrainingError, match="different settings.*f1_source"):
+        t.train(only="f2", f1_init=np.ones((2, 10)), resume=True)  # another f1 to start from
+    with pytest.raises(CheckpointError, match="--resume to continue it or --restart"):
+        t.train(only="f2", f1_init=np.zeros((2, 10)))  # would destroy the checkpoint
+    t.checkpoint_path.write_bytes(b"not an npz")
+    with pytest.raises(CheckpointError, match="corrupt"):
         t.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)
+    t.checkpoint_path.unlink()
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        t.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)
+
+
+def test_training_refuses_the_package_folder_and_finished_weights(tmp_path):
+    from dmp_drake.arm import models_dir
+    from dmp_drake.errors import OutputError
+    proto = replace(PROTOCOLS["fast"], f2_updates=1, name="test")
+    with pytest.raises(OutputError, match="models/ folder"):
+        Trainer(proto, models_dir() / "weights", grid=TINY_GRID, workers=1).train(
+            only="f2", f1_init=np.zeros((2, 10)))
+    (tmp_path / "test_grid.npz").write_bytes(b"finished weights")
+    with pytest.raises(OutputError, match="--force"):
+        Trainer(proto, tmp_path, grid=TINY_GRID, workers=1).train(only="f2",
+                                                                   f1_init=np.zeros((2, 10)))
