@@ -21,17 +21,17 @@ def candidates(weights, n: int, seed: int):
     from .evaluation import mixture_batch
     rng = np.random.default_rng(seed)
     g = weights.grid
-    goals = np.column_stack([rng.uniform(g.xs[0], g.xs[-1], n), rng.uniform(g.ys[0], g.ys[-1], n)])
+    goals = np.column_stack([rng.uniform(a[0], a[-1], n) for a in g.goal_axes])
     loads = rng.uniform(g.loads_kg[0], g.loads_kg[-1], n)
     return mixture_batch(weights, goals, loads)
 
 
-def run_naive(batch, config) -> tuple[np.ndarray, float]:
-    """Terminal end-effector positions (n, 2) and seconds, one fresh Simulator per rollout."""
+def run_naive(batch, config, arm) -> tuple[np.ndarray, float]:
+    """Terminal end-effector positions (n, d) and seconds, one fresh Simulator per rollout."""
     from pydrake.systems.analysis import Simulator
     from .diagram import build_diagram
-    rd = build_diagram(1, config=config, time_step=None)
-    final = np.empty((len(batch), 2))
+    rd = build_diagram(arm, 1, config=config, time_step=None)
+    final = np.empty((len(batch), arm.goal_dims))
     t0 = time.perf_counter()
     for i in range(len(batch)):
         simulator = Simulator(rd.diagram)  # Drake's defaults: RK3, error-controlled
@@ -43,17 +43,18 @@ def run_naive(batch, config) -> tuple[np.ndarray, float]:
     return final, time.perf_counter() - t0
 
 
-def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
-          weights_path=None) -> dict:
+def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
+          weights_path=None, executor=None) -> dict:
     from .engine import ParallelEngine
     from .weights import display_path, load_weights
-    weights = load_weights(weights_path)
+    weights = load_weights(weights_path, arm)
     config = weights.config
     naive_batch = candidates(weights, n_naive, seed)
-    naive_final, naive_s = run_naive(naive_batch, config)
+    naive_final, naive_s = run_naive(naive_batch, config, arm)
     # the engine: the naive candidates, then enough more for a steady rate
     big = candidates(weights, n_engine, seed)
-    with ParallelEngine(workers=workers, config=config, hold_s=0.0) as engine:
+    with ParallelEngine(workers=workers, executor=executor, arm=arm, config=config,
+                        hold_s=0.0) as engine:
         same = engine.run(naive_batch)
         engine.run(big.take(slice(0, engine.bank_size * engine.workers)))  # warm the workers
         t0 = time.perf_counter()
@@ -71,5 +72,6 @@ def bench(*, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0
         agree_within_m=AGREEMENT_M, agree=bool(diff.max() <= AGREEMENT_M),
         workers=workers_used, bank_size=bank, engine_time_step_s=step,
         rollout_duration_s=config.duration_s, naive_rollouts=n_naive,
-        engine_rollouts=n_engine, engine_all_ok=bool(out.ok.all()), seed=seed,
+        engine_rollouts=n_engine, engine_all_ok=bool(out.ok.all()), seed=seed, model=arm.name,
+        engine_s_per_rollout_per_worker=engine_s * workers_used / n_engine,
         weights=display_path(weights.path))

@@ -76,8 +76,29 @@ def _add_workers(p) -> None:
 
 def _add_weights(p) -> None:
     p.add_argument("--weights", metavar="PATH",
-                   help="weights .npz, its .json beside it (default: the shipped "
-                        "models/weights/paper_grid.npz)")
+                   help="weights .npz, its .json beside it, trained for --model (default: the "
+                        "model's shipped weights)")
+
+
+def _add_scheduler(p) -> None:
+    p.add_argument("--scheduler", metavar="SPEC",
+                   help="run the rollouts on Dask: 'local:N' (N single-threaded worker processes "
+                        "here) or 'tcp://HOST:PORT' (a running scheduler); needs the [dask] extra")
+
+
+def _executor(args):
+    """(executor or None, workers, close) for --scheduler / --workers."""
+    if getattr(args, "scheduler", None):
+        from .cluster import executor_from_spec
+        return executor_from_spec(args.scheduler)
+    return None, args.workers, (lambda: None)
+
+
+def _add_model(p) -> None:
+    from .arm import BUILTIN_MODELS, DEFAULT_MODEL
+    p.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME_OR_PATH",
+                   help=f"arm: a built-in name ({', '.join(BUILTIN_MODELS)}) or a model file "
+                        "(.sdf/.urdf) with its NAME.toml sidecar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -93,8 +114,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="one rollout to a Cartesian goal with a load",
                         formatter_class=fmt)
-    ev.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), required=True,
-                    help="end-effector target in m (x forward, y up, origin at joint 1)")
+    _add_model(ev)
+    ev.add_argument("--goal", nargs="+", type=_finite, metavar="X", required=True,
+                    help="end-effector target in m, one number per task axis of the model "
+                         "(planar: X Y; articulated3: X Y Z; x forward, y up)")
     ev.add_argument("--load", type=_bounded_float(0.0, 100.0, lo_open=True), metavar="KG",
                     required=True, help="point load, kg (> 0)")
     _add_weights(ev)
@@ -110,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "for Enter when run from a terminal)")
 
     tr = sub.add_parser("train", help="learn f1 and the f2 grid with PI2", formatter_class=fmt)
+    _add_model(tr)
     tr.add_argument("--protocol", choices=sorted(PROTOCOLS), default="fast",
                     help="fast, or paper: 20 trials x 100 PI2 updates for f1 and each f2")
     tr.add_argument("--only", choices=("all", "f1", "f2"), default="all",
@@ -133,9 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
         tr.add_argument(f"--{what}", type=_bounded_int(1, hi), metavar="N",
                         help=f"override the protocol's {what.replace('-', ' ')} (1..{hi})")
     tr.add_argument("--episodic", action="store_true", help="PI^BB (total cost only) instead of PI2")
+    tr.add_argument("--optimizer", choices=("pi2", "pibb", "cmaes"), default="pi2",
+                    help="the black-box optimiser of every run (pibb = --episodic; cmaes from "
+                         "the cma package, ask/tell over the engine's batches)")
+    tr.add_argument("--f1-from-demo", metavar="CSV",
+                    help="start f1 from weights fitted to a demonstration: a CSV with header "
+                         "t_s,<joint names> of drive-side joint angles (LWR after Ijspeert 2013)")
+    _add_scheduler(tr)
 
     rp = sub.add_parser("reproduce", help="the paper's evaluation: 1,430 rollouts, Fig. 3, summary",
                         formatter_class=fmt)
+    _add_model(rp)
     rp.add_argument("--out", default="results",
                     help="output folder: replaced whole at the end, never mixed with an older set")
     _add_weights(rp)
@@ -146,15 +178,23 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=None,
                     help="training seed, with --retrain only (default there: 0)")
     _add_workers(rp)
-    rp.add_argument("--step-mm", type=_bounded_float(0.0, 1e6, lo_open=True), default=10.0,
-                    help="goal spacing in mm; must divide the 50 mm node spacing")
+    _add_scheduler(rp)
+    rp.add_argument("--verify", type=_bounded_int(0, 1000), default=20, metavar="K",
+                    help="re-run the worst K rollouts (by error at T and at T + 1 s) on the "
+                         "continuous, tight-tolerance reference and report both (0: skip)")
+    rp.add_argument("--step-mm", type=_bounded_float(0.0, 1e6, lo_open=True), default=None,
+                    help="goal spacing in mm; must divide the node spacing (default: the "
+                         "model's, 10 mm for the shipped models)")
     rp.add_argument("--loads", type=_bounded_float(0.0, 100.0, lo_open=True), nargs="+",
-                    default=list(EVAL_LOADS_KG), metavar="KG",
-                    help="evaluation loads, distinct, inside the trained range")
+                    default=None, metavar="KG",
+                    help="evaluation loads, distinct, inside the trained range (default: the "
+                         f"model's, {' '.join(f'{m:g}' for m in EVAL_LOADS_KG)} for the shipped)")
 
     be = sub.add_parser("bench", help="rollout throughput: naive vs engine", formatter_class=fmt)
+    _add_model(be)
     be.add_argument("--json", action="store_true", help="print one strict JSON object")
     _add_workers(be)
+    _add_scheduler(be)
     be.add_argument("--naive", type=_bounded_int(1, MAX_NAIVE_ROLLOUTS), default=8,
                     help="rollouts for the naive way")
     be.add_argument("--engine", type=_bounded_int(1, MAX_BENCH_ROLLOUTS), default=2000,
@@ -162,6 +202,16 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
                     help="seed of the random goals and loads")
     _add_weights(be)
+
+    co = sub.add_parser("compliance", formatter_class=fmt,
+                        help="collision study: passive springs vs a stiff arm vs active "
+                             "compliance at 1 kHz / 100 Hz (Drake contact)")
+    co.add_argument("--json", action="store_true", help="print compliance.json to stdout")
+    co.add_argument("--out", default="results/compliance",
+                    help="folder for compliance.json and compliance_force.png")
+    co.add_argument("--no-convergence", action="store_true",
+                    help="skip the refined-step re-runs of the convergence check")
+    _add_weights(co)
     return p
 
 
@@ -176,44 +226,37 @@ def _print_json(value) -> None:
 
 # -- evaluate ---------------------------------------------------------------------------------
 def cmd_evaluate(args) -> int:
-    from .arm import load_arm_model
-    from .config import DmpConfig
+    from .arm import load_model
     from .engine import Batch, RolloutEngine
     from .errors import UsageError
-    from .mixing import PAPER_GRID
-    from .weights import default_weights_path, display_path, load_weights
+    from .weights import display_path, load_weights
 
-    arm = load_arm_model()
+    arm = load_model(args.model)
     goal = np.array(args.goal)
+    if goal.size != arm.goal_dims:
+        raise UsageError(f"--goal needs {arm.goal_dims} numbers ({' '.join(arm.axis_names)}) for "
+                         f"model {arm.name}, got {goal.size}")
     arm.inverse_kinematics(goal)  # unreachable or past a limit: a clear error
     if args.plot:
         _check_writable_file(args.plot)
-    weights = None
-    if args.weights or default_weights_path().exists():
-        weights = load_weights(args.weights)
-    grid = weights.grid if weights is not None else PAPER_GRID
+    weights = load_weights(args.weights, arm)
     if not args.extrapolate:
-        grid.coefficients(goal[0], goal[1], args.load)  # outside the grid: a clear error
-    if weights is None:
-        config = DmpConfig()
-        f1 = np.zeros((2, config.n_f1))
-        f2 = np.zeros((2, config.n_f2))
-        source = "none (f1 = f2 = 0: no trained weights shipped yet)"
-    else:
-        config = weights.config
-        f1 = weights.f1
-        f2 = weights.mixed_f2(goal, args.load, extrapolate=True)
-        source = display_path(weights.path)
+        weights.grid.coefficients(goal, args.load)  # outside the grid: a clear error
+    config = weights.config
+    f1 = weights.f1
+    f2 = weights.mixed_f2(goal, args.load, extrapolate=True)
+    source = display_path(weights.path)
     if args.no_f2:
         f2 = np.zeros_like(f2)
     if not np.all(np.isfinite(f2)):
         raise UsageError("the extrapolated f2 is not finite; the goal or load is too far out")
-    engine = RolloutEngine(bank_size=1, config=config, hold_s=args.hold)
+    engine = RolloutEngine(arm=arm, bank_size=1, config=config, hold_s=args.hold)
     batch = Batch(goal[None], args.load, f1, f2)
     out = engine.run(batch)
     ok = bool(out.ok[0])
     result = dict(
-        goal_m=goal.tolist(), load_kg=args.load, weights=source, f2=not args.no_f2,
+        model=arm.name, goal_m=goal.tolist(), load_kg=args.load, weights=source,
+        f2=not args.no_f2,
         final_position_m=out.final_position_m[0].tolist(), error_m=float(out.error_m[0]),
         hold_s=args.hold, hold_position_m=out.hold_position_m[0].tolist(),
         hold_error_m=float(out.hold_error_m[0]),
@@ -240,8 +283,8 @@ def cmd_evaluate(args) -> int:
 
 
 def _print_evaluation(result, config, args, source) -> None:
-    goal = result["goal_m"]
-    print(f"goal ({goal[0]:.4f}, {goal[1]:.4f}) m, load {args.load:.3f} kg, "
+    goal = ", ".join(f"{v:.4f}" for v in result["goal_m"])
+    print(f"{result['model']}: goal ({goal}) m, load {args.load:.3f} kg, "
           f"f2 {'on' if not args.no_f2 else 'off'}, weights: {source}")
     if result["diverged"]:
         print("  the rollout diverged (no result)")
@@ -250,7 +293,7 @@ def _print_evaluation(result, config, args, source) -> None:
             (f"at T + {args.hold:g} s:", result["hold_position_m"], result["hold_error_m"])]
     width = max(len(r[0]) for r in rows)
     for label, pos, err in rows:
-        print(f"  {label:<{width}} end effector ({pos[0]:.5f}, {pos[1]:.5f}) m, "
+        print(f"  {label:<{width}} end effector ({', '.join(f'{v:.5f}' for v in pos)}) m, "
               f"error {1e3 * err:.3f} mm")
     print(f"  largest joint-limit violation {result['joint_limit_violation_rad']:.2e} rad")
 
@@ -271,7 +314,7 @@ def _animate(engine, batch, config):
     from pydrake.geometry import Meshcat, MeshcatParams
     from .diagram import build_diagram
     meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))
-    rd = build_diagram(1, config=config, time_step=engine.time_step, meshcat=meshcat)
+    rd = build_diagram(engine.arm, 1, config=config, time_step=engine.time_step, meshcat=meshcat)
     meshcat.StartRecording()
     rd.run(goals_rad=engine.goal_angles(batch.goals_m), loads_kg=batch.loads_kg,
            f1_weights=batch.f1, f2_weights=batch.f2, duration_s=engine.simulated_s)
@@ -291,6 +334,12 @@ def protocol_from_args(args):
         overrides["episodic"] = True
     if overrides:
         proto = replace(proto, name=f"{proto.name}+custom", **overrides)
+    optimizer = getattr(args, "optimizer", "pi2")
+    if optimizer != "pi2":
+        if overrides.get("episodic") and optimizer != "pibb":
+            from .errors import UsageError
+            raise UsageError("--episodic is PI^BB; it cannot go with --optimizer " + optimizer)
+        proto = replace(proto, name=f"{proto.name}+{optimizer}", optimizer=optimizer)
     return proto
 
 
@@ -298,21 +347,35 @@ def cmd_train(args) -> int:
     import json
     import time
     from .errors import UsageError
+    from .arm import load_model
     from .training import Trainer
     from .weights import load_weights
+    arm = load_model(args.model)
     proto = protocol_from_args(args)
-    f1_init = None
+    f1_init = f1_start = None
     if args.f1_from:
-        f1_init = load_weights(args.f1_from).f1
+        f1_init = load_weights(args.f1_from, arm).f1
     elif args.only == "f2":
         raise UsageError("--only f2 needs --f1-from PATH (the f1 to train the grid with)")
-    trainer = Trainer(proto, Path(args.out), name=args.name, seed=args.seed,
-                      workers=args.workers, command=_command_line(), force=args.force)
+    if args.f1_from_demo:
+        if args.f1_from:
+            raise UsageError("--f1-from and --f1-from-demo exclude each other")
+        from .config import DmpConfig
+        from .demo import fit_f1_from_demo, load_demo_csv
+        t_s, y = load_demo_csv(args.f1_from_demo, ndof=arm.n_joints)
+        f1_start = fit_f1_from_demo(t_s, y, DmpConfig(), start=arm.start_rad)
+    executor, workers, close = _executor(args)
+    trainer = Trainer(proto, Path(args.out), arm=arm, name=args.name, seed=args.seed,
+                      workers=workers, executor=executor, command=_command_line(),
+                      force=args.force, f1_start=f1_start)
     args._interrupt_hint = (f"the checkpoint {trainer.checkpoint_path} keeps every finished "
                             "update: rerun with --resume to continue")
     t0 = time.perf_counter()
-    weights = trainer.train(resume=args.resume, restart=args.restart, only=args.only,
-                            f1_init=f1_init)
+    try:
+        weights = trainer.train(resume=args.resume, restart=args.restart, only=args.only,
+                                f1_init=f1_init)
+    finally:
+        close()
     meta = weights.metadata
     print(f"wrote {weights.path} ({proto.name} protocol, seed {args.seed}, "
           f"{time.perf_counter() - t0:.0f} s)")
@@ -327,10 +390,14 @@ def cmd_train(args) -> int:
 
 # -- reproduce --------------------------------------------------------------------------------
 def cmd_reproduce(args) -> int:
+    from .arm import load_model
     from .errors import UsageError
     from .evaluation import reproduce, table
     from .training import PROTOCOLS, Trainer
     from .weights import load_weights
+    arm = load_model(args.model)
+    step_m = arm.evaluation_step_m if args.step_mm is None else args.step_mm / 1e3
+    loads = arm.evaluation_loads_kg if args.loads is None else args.loads
     if not args.retrain:
         for flag, value in (("--protocol", args.protocol), ("--seed", args.seed)):
             if value is not None:
@@ -346,26 +413,42 @@ def cmd_reproduce(args) -> int:
         seed = 0 if args.seed is None else args.seed
 
         def train(folder):
-            return Trainer(proto, folder, seed=seed, workers=args.workers,
-                           command=_command_line()).train()
+            return Trainer(proto, folder, arm=arm, seed=seed, workers=workers,
+                           executor=executor, command=_command_line()).train()
     else:
-        weights = load_weights(args.weights)
-    summary = reproduce(weights, out_dir, step_m=args.step_mm / 1e3, loads_kg=args.loads,
-                        workers=args.workers, train=train)
+        weights = load_weights(args.weights, arm)
+    executor, workers, close = _executor(args)
+    try:
+        summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
+                            workers=workers, executor=executor, train=train, verify=args.verify)
+    finally:
+        close()
     print(table(summary))
     print(f"\nmax error at T {1e3 * summary['max_error_m']:.3f} mm, at T + 1 s "
           f"{1e3 * summary['max_hold_error_m']:.3f} mm, largest joint-limit violation "
           f"{summary['max_joint_limit_violation_rad']:.2e} rad ({summary['rollouts']} rollouts in "
           f"{summary['evaluation_seconds']:.1f} s); paper: <= 10 mm, target: <= 2 mm")
+    v = summary.get("verified")
+    if v:
+        print(f"verified on the continuous reference ({v['integrator']}, accuracy {v['accuracy']:g}), the "
+              f"worst {v['rollouts']}: max error at T {1e3 * v['max_error_m']:.3f} mm, at T + 1 s "
+              f"{1e3 * v['max_hold_error_m']:.3f} mm, joint-limit violation "
+              f"{v['max_joint_limit_violation_rad']:.1e} rad (engine vs reference: "
+              f"{1e3 * v['max_engine_deviation_m']:.3f} mm)")
     print(f"wrote {out_dir}/: {', '.join(summary['files'])}")
     return 0
 
 
 # -- bench ------------------------------------------------------------------------------------
 def cmd_bench(args) -> int:
+    from .arm import load_model
     from .bench import bench
-    r = bench(n_naive=args.naive, n_engine=args.engine, workers=args.workers, seed=args.seed,
-              weights_path=args.weights)
+    executor, workers, close = _executor(args)
+    try:
+        r = bench(load_model(args.model), n_naive=args.naive, n_engine=args.engine,
+                  workers=workers, executor=executor, seed=args.seed, weights_path=args.weights)
+    finally:
+        close()
     if args.json:
         _print_json(r)
     else:
@@ -383,9 +466,50 @@ def cmd_bench(args) -> int:
     return 0 if r["agree"] else 1
 
 
+# -- compliance -------------------------------------------------------------------------------
+def cmd_compliance(args) -> int:
+    from .arm import load_model
+    from .compliance import format_table, run_compliance, write_outputs
+    from .files import OutputLock
+    from .weights import load_weights
+    weights = load_weights(args.weights, load_model("planar2"))  # the study's arm is the paper's
+    out = Path(args.out)
+    with OutputLock(out, what="compliance"):
+        _check_writable_dir(out)
+        result = run_compliance(weights=weights, progress=_progress_line("compliance"),
+                                convergence=not args.no_convergence)
+        files = write_outputs(result, out)
+    if args.json:
+        _print_json(result)
+    else:
+        print(format_table(result))
+        print(f"wrote {out}/: {', '.join(Path(f).name for f in files)}")
+    return 0
+
+
+def _check_writable_dir(folder: Path) -> None:
+    from .errors import OutputError
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create {folder}: {e.strerror}") from None
+    if not os.access(folder, os.W_OK):
+        raise OutputError(f"{folder} is not writable")
+
+
+def _progress_line(what: str):
+    import time
+    t0 = time.perf_counter()
+
+    def progress(done, total, label):
+        print(f"{what}: {done}/{total} simulations ({label}), {time.perf_counter() - t0:.0f} s",
+              file=sys.stderr, flush=True)
+    return progress
+
+
 # -- entry point ------------------------------------------------------------------------------
 HANDLERS = {"evaluate": cmd_evaluate, "train": cmd_train, "reproduce": cmd_reproduce,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "compliance": cmd_compliance}
 
 
 def main(argv=None) -> int:

@@ -25,10 +25,12 @@ import os
 import re
 from typing import Callable
 
+from .errors import DmpDrakeError
+
 CONNECT_TIMEOUT_S = 20
 
 
-class ClusterError(ValueError):
+class ClusterError(DmpDrakeError, ValueError):
     """A malformed ``--scheduler`` spec, a scheduler that cannot be reached, or no Dask."""
 
 

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import DmpDrakeError
+
 from . import equations as eq
 from .config import DmpConfig
 
@@ -43,7 +45,7 @@ MIN_DEMO_ROWS = 10
 DEFAULT_RIDGE = 1e-8
 
 
-class DemoError(ValueError):
+class DemoError(DmpDrakeError, ValueError):
     """A demonstration that cannot be used: the message says which file, line and why."""
 
 

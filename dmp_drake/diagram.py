@@ -1,15 +1,18 @@
 """The builder: CanonicalSystem -> DmpSystem (+ Mixer) -> compliant arm(s), and ``simulate``.
 
-One Diagram can hold a *bank* of ``n_arms`` independent arms, driven by one 2 n_arms-DOF DMP
-(rows 2i, 2i+1 drive arm i) that shares one phase. A single rollout is a bank of one. The arms
-never touch each other, so every arm of a bank evolves exactly as it would alone.
+The arm is a value (:class:`~dmp_drake.arm.ArmModel`, from a model file and its sidecar) passed
+to every builder. One Diagram can hold a *bank* of ``n_arms`` independent arms of n joints,
+driven by one n n_arms-DOF DMP (rows n i ... n i + n - 1 drive arm i) that shares one phase. A
+single rollout is a bank of one. The arms never touch each other, so every arm of a bank
+evolves exactly as it would alone.
 
 Series elasticity (SPEC section 2): the gear follows the DMP exactly (an ideal position source:
 q = y, dq/dt = dy/dt). The torque on the drive side is tau = k (q - theta) + c (dq/dt - dtheta/dt).
 The model file gives Drake the drive-side half as its own force elements (a RevoluteSpring
 -k theta and joint damping -c dtheta/dt, the latter implicit in SAP, which is what makes this
-stiff system, c / rotor inertia = 6000 1/s, cheap to step). The gear-side half, k q + c dq/dt,
-reaches the actuators from a ``MatrixGain`` on the DMP's ``desired_state``.
+stiff system, c / rotor inertia = 6000 1/s for the paper's arm, cheap to step). The gear-side
+half, k q + c dq/dt, reaches the actuators from a ``MatrixGain`` on the DMP's
+``desired_state``, with the k and c of the arm it is given.
 """
 
 from __future__ import annotations
@@ -22,25 +25,74 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain
 
-from .arm import JOINTS, LOAD_BODY, ARM_URL, ArmModel, load_arm_model, make_parser
+from .arm import ArmModel, parse_into
 from .config import DmpConfig
-from .systems import CanonicalSystem, DmpSystem, Mixer
+from .mixing import NodeGrid
+from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
+                      LoadEstimator, Mixer, MixingCoefficients)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
 #: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
 #: tests/test_reproduce.py: terminal end effector within 0.25 mm of a fine continuous run.
 DEFAULT_TIME_STEP_S = 0.01
 
+#: Period of the load estimator (and of the encoder model): a multiple of both steps of the
+#: engine's Richardson pair (10 and 20 ms), so both runs sample the arm at the same instants.
+DEFAULT_ESTIMATOR_PERIOD_S = 0.04
+
+#: Time constant of the DMP's goal filter when the goal is a signal (see ``DmpSystem``).
+DEFAULT_GOAL_TIME_CONSTANT_S = 0.1
+
+
+@dataclass(frozen=True)
+class OnlineOptions:
+    """What ``build_diagram(..., online=...)`` puts inside the Diagram (issue 9).
+
+    * always: a ``GoalSchedule`` (task-space goal per arm, optionally switching once) ->
+      ``GoalIK`` -> the DMP's ``goal`` port (filtered with ``goal_time_constant_s``), and
+      (goal, load) -> ``MixingCoefficients`` -> a Mixer holding every grid node (``node_f2``,
+      K x n x M, the trained f2 of each node) with one row of coefficients per arm;
+    * ``estimate_load``: the load fed to the mixing is a ``LoadEstimator``'s estimate from the
+      gear state and the (measured) drive state, never the plant's true load;
+    * ``encoder_noise_rad`` > 0: the estimator sees the drive state through an ``EncoderNoise``
+      model of that standard deviation (per-arm seeds are set per rollout).
+
+    Frozen and made of tuples, so it compares by value and pickles to worker processes.
+    """
+
+    grid: NodeGrid
+    node_f2: tuple  # flattened (K, n, M)
+    node_f2_shape: tuple
+    estimate_load: bool = False
+    encoder_noise_rad: float = 0.0
+    extrapolate: bool = False
+    goal_time_constant_s: float | None = DEFAULT_GOAL_TIME_CONSTANT_S
+    estimator_period_s: float = DEFAULT_ESTIMATOR_PERIOD_S
+    estimator_sigma: float = 1e-3
+
+    @classmethod
+    def from_weights(cls, weights, **kwargs) -> "OnlineOptions":
+        """Options for trained weights (``dmp_drake.weights.TrainedWeights``)."""
+        f2 = np.asarray(weights.f2, dtype=float)
+        return cls(grid=weights.grid, node_f2=tuple(f2.ravel().tolist()),
+                   node_f2_shape=tuple(f2.shape), **kwargs)
+
+    @property
+    def node_weights(self) -> np.ndarray:
+        return np.array(self.node_f2).reshape(self.node_f2_shape)
+
 
 @dataclass
 class RolloutLog:
-    """Sampled trajectories of every arm of a bank: arrays (n_samples, n_arms, 2)."""
+    """Sampled trajectories of every arm of a bank: arrays (n_samples, n_arms, n_joints)."""
 
     t: np.ndarray
     gear: np.ndarray
     gear_velocity: np.ndarray
     drive: np.ndarray
     drive_velocity: np.ndarray
+    load_estimate: np.ndarray | None = None  # (n_samples, n_arms) kg, online Diagrams only
+    load_variance: np.ndarray | None = None  # (n_samples, n_arms) kg^2
 
     def index_at(self, t_s: float) -> int:
         """Index of the sample at ``t_s`` (which must lie on the sample grid)."""
@@ -50,7 +102,7 @@ class RolloutLog:
         return i
 
     def drive_at(self, t_s: float) -> np.ndarray:
-        """Drive-side angles (n_arms, 2) at ``t_s``, linear between samples."""
+        """Drive-side angles (n_arms, n_joints) at ``t_s``, linear between samples."""
         if not self.t[0] - 1e-9 <= t_s <= self.t[-1] + 1e-9:
             raise ValueError(f"t = {t_s} s is outside the log ({self.t[0]}..{self.t[-1]} s)")
         i = int(np.clip(np.searchsorted(self.t, t_s) - 1, 0, self.t.size - 2))
@@ -68,9 +120,14 @@ class RolloutLog:
         n = min(fine.t.size, coarse.t.size)
         if not np.allclose(fine.t[:n], coarse.t[:n], atol=1e-9):
             raise ValueError("Richardson pair: sample times of the two runs do not align")
-        return RolloutLog(coarse.t[:n].copy(), *(2 * f[:n] - c[:n] for f, c in zip(
+        out = RolloutLog(coarse.t[:n].copy(), *(2 * f[:n] - c[:n] for f, c in zip(
             (fine.gear, fine.gear_velocity, fine.drive, fine.drive_velocity),
             (coarse.gear, coarse.gear_velocity, coarse.drive, coarse.drive_velocity))))
+        if self.load_estimate is not None and coarse.load_estimate is not None:
+            out.load_estimate = 2 * self.load_estimate[::2][:n] - coarse.load_estimate[:n]
+            # the variance is not a trajectory of the plant: report the fine run's
+            out.load_variance = self.load_variance[::2][:n].copy()
+        return out
 
 
 @dataclass
@@ -90,6 +147,13 @@ class RolloutDiagram:
     config: DmpConfig
     arm: ArmModel
     simulator: Simulator | None = None
+    online: OnlineOptions | None = None
+    goal_schedule: GoalSchedule | None = None
+    goal_ik: GoalIK | None = None
+    coefficients: MixingCoefficients | None = None
+    estimator: LoadEstimator | None = None
+    encoder: EncoderNoise | None = None
+    estimate_logger: object = None
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
     _loads: list = field(default=None, repr=False)  # the load body of each arm
 
@@ -101,9 +165,10 @@ class RolloutDiagram:
             ResetIntegratorFromFlags(self.simulator, "radau3", 0.01)
         order = []
         for inst in self.instances:
-            order.append([self.plant.GetJointByName(n, inst).position_start() for n in JOINTS])
+            order.append([self.plant.GetJointByName(n, inst).position_start()
+                          for n in self.arm.joint_names])
         self._order = np.array(order)
-        self._loads = [self.plant.GetBodyByName(LOAD_BODY, inst) for inst in self.instances]
+        self._loads = [self.plant.GetBodyByName(self.arm.load_body, inst) for inst in self.instances]
 
     def set_accuracy(self, accuracy: float, integrator: str = "radau3") -> None:
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
@@ -113,21 +178,22 @@ class RolloutDiagram:
             simulator: Simulator | None = None) -> RolloutLog:
         """One rollout of every arm of the bank, from the hanging start at rest.
 
-        goals_rad (n_arms, 2) gear-side DMP goals; loads_kg (n_arms,); f1_weights
-        (n_arms, 2, N); f2_weights (n_arms, 2, M) -- the (already mixed) f2 of each arm.
+        goals_rad (n_arms, n_joints) gear-side DMP goals; loads_kg (n_arms,); f1_weights
+        (n_arms, n_joints, N); f2_weights (n_arms, n_joints, M) -- the (already mixed) f2.
         ``simulator``: another Simulator of this Diagram (default: the one built with it).
         """
         n = self.n_arms
+        dofs = n * self.arm.n_joints
         sim = self.simulator if simulator is None else simulator
         root = sim.get_mutable_context()
         root.SetTime(0.0)
         start = np.tile(self.arm.start_rad, n)
         dmp_ctx = self.dmp.GetMyMutableContextFromRoot(root)
-        self.dmp.set_goal(dmp_ctx, np.asarray(goals_rad, dtype=float).reshape(2 * n))
+        self.dmp.set_goal(dmp_ctx, np.asarray(goals_rad, dtype=float).reshape(dofs))
         self.dmp.set_start(dmp_ctx, start)
-        self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(2 * n, -1))
+        self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(dofs, -1))
         mix_ctx = self.mixer.GetMyMutableContextFromRoot(root)
-        self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(1, 2 * n, -1))
+        self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(1, dofs, -1))
         self.mixer.set_coefficients(mix_ctx, [1.0])
         plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
         loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
@@ -143,8 +209,72 @@ class RolloutDiagram:
         sim.AdvanceTo(duration_s)
         return self._read_logs(root)
 
+    def run_online(self, *, goals_m, loads_kg, f1_weights, duration_s: float,
+                   switch_goals_m=None, switch_at_s=None, load_prior_kg=None,
+                   load_prior_variance_kg2=None, seeds=None,
+                   simulator: Simulator | None = None) -> RolloutLog:
+        """One rollout of every arm of an online Diagram (``build_diagram(..., online=...)``).
+
+        goals_m (n_arms, d) task-space goals, optionally switching to switch_goals_m at
+        switch_at_s (n_arms,) s; loads_kg (n_arms,): the plant's true loads (the estimator, if
+        any, never reads them); f1_weights (n_arms, n, N). The f2 of every arm is mixed inside
+        the Diagram from the options' node weights. ``load_prior_kg`` (n_arms,) and its
+        variance start the estimator (default: its construction values); ``seeds`` (n_arms,)
+        the encoder noise of each arm.
+        """
+        if self.online is None:
+            raise ValueError("run_online needs a Diagram built with online=OnlineOptions(...)")
+        n, j, d = self.n_arms, self.arm.n_joints, self.arm.goal_dims
+        sim = self.simulator if simulator is None else simulator
+        root = sim.get_mutable_context()
+        root.SetTime(0.0)
+        start = np.tile(self.arm.start_rad, n)
+        goals = np.asarray(goals_m, dtype=float).reshape(n * d)
+        self.goal_schedule.set_goals(
+            self.goal_schedule.GetMyMutableContextFromRoot(root), goals,
+            None if switch_goals_m is None else np.asarray(switch_goals_m, float).reshape(n * d),
+            switch_at_s)
+        dmp_ctx = self.dmp.GetMyMutableContextFromRoot(root)
+        self.dmp.set_start(dmp_ctx, start)
+        self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(n * j, -1))
+        loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
+        if self.estimator is None:  # a known load: mixed inside the Diagram from the parameter
+            coeff_ctx = self.coefficients.GetMyMutableContextFromRoot(root)
+            coeff_ctx.get_mutable_numeric_parameter(
+                self.coefficients.load_parameter).SetFromVector(loads)
+        else:
+            est_ctx = self.estimator.GetMyMutableContextFromRoot(root)
+            if load_prior_kg is not None or load_prior_variance_kg2 is not None:
+                default = self.estimator.GetMyContextFromRoot(root)
+                prior = default.get_numeric_parameter(self.estimator.prior_parameter).get_value() \
+                    if load_prior_kg is None else load_prior_kg
+                self.estimator.set_prior(est_ctx, prior, load_prior_variance_kg2)
+        if self.encoder is not None:
+            self.encoder.set_noise(self.encoder.GetMyMutableContextFromRoot(root),
+                                   float(self.online.encoder_noise_rad),
+                                   np.arange(n) if seeds is None else seeds)
+        plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
+        for body, m in zip(self._loads, loads):
+            body.SetMass(plant_ctx, float(m))
+        q0 = np.empty(self.plant.num_positions())
+        q0[self._order.ravel()] = start
+        self.plant.SetPositions(plant_ctx, q0)
+        self.plant.SetVelocities(plant_ctx, np.zeros(self.plant.num_velocities()))
+        loggers = [self.gear_logger, self.drive_logger]
+        if self.estimate_logger is not None:
+            loggers.append(self.estimate_logger)
+        for logger in loggers:
+            logger.FindMutableLog(root).Clear()
+        sim.Initialize()
+        sim.AdvanceTo(duration_s)
+        log = self._read_logs(root)
+        if self.estimate_logger is not None:
+            est = self.estimate_logger.FindLog(root).data().T
+            log.load_estimate, log.load_variance = est[:, :n].copy(), est[:, n:].copy()
+        return log
+
     def _read_logs(self, root) -> RolloutLog:
-        n = self.n_arms
+        n, j = self.n_arms, self.arm.n_joints
         gear = self.gear_logger.FindLog(root)
         drive = self.drive_logger.FindLog(root)
         g, d = gear.data().T, drive.data().T
@@ -152,18 +282,19 @@ class RolloutDiagram:
         idx = self._order.ravel()
         return RolloutLog(
             t=drive.sample_times().copy(),
-            gear=g[:, :2 * n].reshape(-1, n, 2),
-            gear_velocity=g[:, 2 * n:].reshape(-1, n, 2),
-            drive=d[:, idx].reshape(-1, n, 2),
-            drive_velocity=d[:, nq + idx].reshape(-1, n, 2),
+            gear=g[:, :j * n].reshape(-1, n, j),
+            gear_velocity=g[:, j * n:].reshape(-1, n, j),
+            drive=d[:, idx].reshape(-1, n, j),
+            drive_velocity=d[:, nq + idx].reshape(-1, n, j),
         )
 
 
-def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
+def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
                   time_step: float | None = DEFAULT_TIME_STEP_S, meshcat=None,
                   log_period_s: float | None = None,
-                  enforce_joint_limits: bool = False) -> RolloutDiagram:
-    """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` compliant arms.
+                  enforce_joint_limits: bool = False,
+                  online: OnlineOptions | None = None) -> RolloutDiagram:
+    """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` copies of ``arm``.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
     a number gives a discrete SAP plant and discrete DMP updates of the same period.
@@ -176,34 +307,63 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     Drake enforces them only in discrete mode, so enforcing them would make discrete and
     continuous runs differ, and a hard stop would hide what evaluation must report (the largest
     drive-side violation). The learner penalises violations instead (SPEC section 2).
+
+    ``online`` (an :class:`OnlineOptions`): goal and load become signals inside the Diagram --
+    task-space goals (switching once if asked) through IK into the DMP's goal port, and f2
+    mixed per arm from every grid node, from the known load or from a ``LoadEstimator``
+    (see :class:`OnlineOptions`); run it with ``RolloutDiagram.run_online``. Without it the
+    Diagram is exactly the one-node Diagram above.
     """
-    arm = load_arm_model()
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(plant_config(time_step), builder)
-    instances = add_compliant_arms(plant, n_arms, enforce_joint_limits=enforce_joint_limits)
+    instances = add_compliant_arms(plant, arm, n_arms, enforce_joint_limits=enforce_joint_limits)
     plant.Finalize()
 
-    n = 2 * n_arms
+    n = arm.n_joints * n_arms
     f1_c, f1_h = config.f1_basis()
     f2_c, f2_h = config.f2_basis()
     start = np.tile(arm.start_rad, n_arms)
     canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
         tau=config.tau, alpha_x=config.alpha_x, time_step=time_step))
-    dmp = builder.AddNamedSystem("dmp", DmpSystem(
-        start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z, beta_z=config.beta_z,
-        centers=f1_c, widths=f1_h, time_step=time_step))
-    mixer = builder.AddNamedSystem("mixer", Mixer(node_weights=np.zeros((1, n, f2_c.size)),
-                                                  centers=f2_c, widths=f2_h))
+    if online is None:
+        dmp = builder.AddNamedSystem("dmp", DmpSystem(
+            start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z,
+            beta_z=config.beta_z, centers=f1_c, widths=f1_h, time_step=time_step))
+        mixer = builder.AddNamedSystem("mixer", Mixer(node_weights=np.zeros((1, n, f2_c.size)),
+                                                      centers=f2_c, widths=f2_h))
+    else:
+        dmp = builder.AddNamedSystem("dmp", DmpSystem(
+            start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z,
+            beta_z=config.beta_z, centers=f1_c, widths=f1_h, time_step=time_step,
+            goal_time_constant_s=online.goal_time_constant_s))
+        nodes = online.node_weights  # (K, n_joints, M): every arm of the bank gets all nodes
+        if nodes.shape[1:] != (arm.n_joints, f2_c.size) or nodes.shape[0] != online.grid.n_nodes:
+            raise ValueError(f"online node weights must be ({online.grid.n_nodes}, "
+                             f"{arm.n_joints}, {f2_c.size}), got {nodes.shape}")
+        mixer = builder.AddNamedSystem("mixer", Mixer(
+            node_weights=np.tile(nodes, (1, n_arms, 1)), centers=f2_c, widths=f2_h,
+            coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms), groups=n_arms))
     builder.Connect(canonical.phase_output, dmp.phase_input)
     builder.Connect(canonical.phase_output, mixer.phase_input)
     builder.Connect(mixer.f2_output, dmp.f2_input)
-    connect_gear_side(builder, plant, instances, dmp.desired_state_output)
+    connect_gear_side(builder, plant, instances, dmp.desired_state_output, arm)
+    parts = {}
+    if online is not None:
+        parts = _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer,
+                            time_step=time_step)
 
     period = log_period_s or time_step or 0.005
     gear_logger = LogVectorOutput(dmp.desired_state_output, builder, period)
     gear_logger.set_name("gear_logger")
     drive_logger = LogVectorOutput(plant.get_state_output_port(), builder, period)
     drive_logger.set_name("drive_logger")
+    if "estimator" in parts:
+        from pydrake.systems.primitives import Multiplexer
+        mux = builder.AddNamedSystem("estimate_mux", Multiplexer([n_arms, n_arms]))
+        builder.Connect(parts["estimator"].load_output, mux.get_input_port(0))
+        builder.Connect(parts["estimator"].variance_output, mux.get_input_port(1))
+        parts["estimate_logger"] = LogVectorOutput(mux.get_output_port(0), builder, period)
+        parts["estimate_logger"].set_name("estimate_logger")
     if meshcat is not None:
         from pydrake.visualization import AddDefaultVisualization
         AddDefaultVisualization(builder, meshcat)
@@ -211,7 +371,50 @@ def build_diagram(n_arms: int = 1, *, config: DmpConfig = DmpConfig(),
     diagram.set_name(f"dmp_drake_{n_arms}_arms")
     return RolloutDiagram(diagram=diagram, plant=plant, canonical=canonical, dmp=dmp, mixer=mixer,
                           instances=instances, gear_logger=gear_logger, drive_logger=drive_logger,
-                          n_arms=n_arms, time_step=time_step, config=config, arm=arm)
+                          n_arms=n_arms, time_step=time_step, config=config, arm=arm,
+                          online=online, **parts)
+
+
+def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
+                time_step) -> dict:
+    """Goal schedule -> IK -> DMP goal; (goal, load or estimate) -> coefficients -> Mixer."""
+    grid = online.grid
+    start_goal = np.tile([a[0] for a in grid.goal_axes], n_arms)
+    if grid.goal_dims != arm.goal_dims:
+        raise ValueError(f"the grid has {grid.goal_dims} goal axes, the arm {arm.goal_dims}")
+    schedule = builder.AddNamedSystem("goal_schedule", GoalSchedule(
+        goal_dims=arm.goal_dims, n_arms=n_arms, goal_m=start_goal))
+    # a grid corner is reachable for any usable model (the grid was trained there)
+    goal_ik = builder.AddNamedSystem("goal_ik", GoalIK(arm, n_arms=n_arms, goal_m=start_goal))
+    coefficients = builder.AddNamedSystem("mixing_coefficients", MixingCoefficients(
+        grid, n_arms=n_arms, goal_m=start_goal, extrapolate=online.extrapolate))
+    builder.Connect(schedule.goal_output, goal_ik.goal_input)
+    builder.Connect(goal_ik.goal_output, dmp.goal_input)
+    builder.Connect(schedule.goal_output, coefficients.goal_input)
+    builder.Connect(coefficients.coefficients_output, mixer.coefficients_input)
+    parts = dict(goal_schedule=schedule, goal_ik=goal_ik, coefficients=coefficients)
+    if online.estimate_load:
+        order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                           for nm in arm.joint_names] for inst in instances]).ravel()
+        estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
+            arm, n_arms=n_arms, period_s=online.estimator_period_s,
+            sigma=online.estimator_sigma, hold_step_s=time_step,
+            drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
+        drive_port = plant.get_state_output_port()
+        if online.encoder_noise_rad > 0:
+            if not np.array_equal(order, np.arange(order.size)):
+                raise ValueError("the encoder model needs the plant's joints in arm-major order")
+            encoder = builder.AddNamedSystem("encoder", EncoderNoise(
+                n_joints=arm.n_joints, n_arms=n_arms, period_s=online.estimator_period_s,
+                noise_rad=online.encoder_noise_rad))
+            builder.Connect(drive_port, encoder.state_input)
+            drive_port = encoder.measured_output
+            parts["encoder"] = encoder
+        builder.Connect(dmp.desired_state_output, estimator.gear_input)
+        builder.Connect(drive_port, estimator.drive_input)
+        builder.Connect(estimator.load_output, coefficients.load_input)
+        parts["estimator"] = estimator
+    return parts
 
 
 def plant_config(time_step: float | None) -> MultibodyPlantConfig:
@@ -222,38 +425,39 @@ def plant_config(time_step: float | None) -> MultibodyPlantConfig:
                                 use_sampled_output_ports=False)
 
 
-def add_compliant_arms(plant, n_arms: int = 1, *, enforce_joint_limits: bool = False) -> list:
-    """Parse ``n_arms`` copies of ``package://dmp_drake/arm.sdf`` into ``plant`` (not finalised).
+def add_compliant_arms(plant, arm: ArmModel, n_arms: int = 1, *,
+                       enforce_joint_limits: bool = False) -> list:
+    """Parse ``n_arms`` copies of ``arm``'s model file into ``plant`` (not finalised).
 
-    Sets gravity to -y. Returns the model instances (named ``arm0``... when n_arms > 1).
+    Sets the arm's gravity. Returns the model instances (prefixed ``arm0``... when n_arms > 1).
     """
     if n_arms < 1:
         raise ValueError(f"n_arms must be >= 1, got {n_arms}")
-    arm = load_arm_model()
-    plant.mutable_gravity_field().set_gravity_vector([0.0, -arm.gravity_m_s2, 0.0])
-    instances = [make_parser(plant, f"arm{i}" if n_arms > 1 else "").AddModelsFromUrl(ARM_URL)[0]
+    plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+    instances = [parse_into(plant, arm.model_file, f"arm{i}" if n_arms > 1 else "")
                  for i in range(n_arms)]
     if not enforce_joint_limits:
         for inst in instances:
-            for name in JOINTS:
+            for name in arm.joint_names:
                 plant.GetJointByName(name, inst).set_position_limits([-np.inf], [np.inf])
     return instances
 
 
-def connect_gear_side(builder, plant, instances, gear_state_port):
+def connect_gear_side(builder, plant, instances, gear_state_port, arm: ArmModel):
     """Close the series elasticity: actuation = k q + c dq/dt per joint, from [q, dq/dt].
 
-    ``gear_state_port`` is a DMP's ``desired_state`` (2 DOFs per arm, arm-major); the drive-side
-    half, -k theta - c dtheta/dt, is already in the model (RevoluteSpring + joint damping).
+    ``gear_state_port`` is a DMP's ``desired_state`` (``arm.n_joints`` DOFs per arm,
+    arm-major); the drive-side half, -k theta - c dtheta/dt, is already in the model
+    (RevoluteSpring + joint damping). k and c are ``arm``'s.
     """
-    arm = load_arm_model()
-    n = 2 * len(instances)
+    nj = arm.n_joints
+    n = nj * len(instances)
     gain = np.zeros((plant.num_actuators(), 2 * n))
     for i, inst in enumerate(instances):
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(arm.joint_names):
             row = plant.GetJointActuatorByName(name, inst).input_start()
-            gain[row, 2 * i + j] = arm.stiffness[j]
-            gain[row, n + 2 * i + j] = arm.damping[j]
+            gain[row, nj * i + j] = arm.stiffness[j]
+            gain[row, n + nj * i + j] = arm.damping[j]
     spring = builder.AddNamedSystem("series_elasticity_gear_side", MatrixGain(gain))
     builder.Connect(gear_state_port, spring.get_input_port())
     builder.Connect(spring.get_output_port(), plant.get_actuation_input_port())

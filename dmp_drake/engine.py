@@ -27,21 +27,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arm import ArmModel, load_arm_model
+from .arm import ArmModel
 from .config import DmpConfig
-from .diagram import DEFAULT_TIME_STEP_S, RolloutDiagram, RolloutLog, build_diagram
+from .diagram import (DEFAULT_TIME_STEP_S, OnlineOptions, RolloutDiagram, RolloutLog,
+                      build_diagram)
 
 DEFAULT_BANK_SIZE = 50
 
 
 @dataclass
 class Batch:
-    """B rollouts: Cartesian goals (B, 2) m, loads (B,) kg, f1 (B, 2, N), f2 (B, 2, M)."""
+    """B rollouts: Cartesian goals (B, d) m, loads (B,) kg, f1 (B, n, N), f2 (B, n, M).
+
+    For an engine with ``online`` options f2 is mixed inside the Diagram (``f2`` is ignored;
+    ``online_batch`` leaves it zero), and a rollout may also carry a goal it switches to
+    (``switch_goals_m`` (B, d), at ``switch_at_s`` (B,), +inf: never), the prior of the load
+    estimator (``load_prior_kg`` (B,)) and the seed of its encoder noise (``seeds`` (B,)).
+    """
 
     goals_m: np.ndarray
     loads_kg: np.ndarray
     f1: np.ndarray
     f2: np.ndarray
+    switch_goals_m: np.ndarray | None = None
+    switch_at_s: np.ndarray | None = None
+    load_prior_kg: np.ndarray | None = None
+    seeds: np.ndarray | None = None
 
     def __post_init__(self):
         self.goals_m = np.atleast_2d(np.asarray(self.goals_m, dtype=float))
@@ -51,17 +62,40 @@ class Batch:
                                   (b,) + np.shape(self.f1)[-2:]).copy()
         self.f2 = np.broadcast_to(np.asarray(self.f2, dtype=float),
                                   (b,) + np.shape(self.f2)[-2:]).copy()
+        if self.switch_goals_m is not None:
+            self.switch_goals_m = np.broadcast_to(np.asarray(self.switch_goals_m, dtype=float),
+                                                  self.goals_m.shape).copy()
+            at = np.inf if self.switch_at_s is None else self.switch_at_s
+            self.switch_at_s = np.broadcast_to(np.asarray(at, dtype=float), (b,)).copy()
+        elif self.switch_at_s is not None:
+            raise ValueError("switch_at_s needs switch_goals_m")
+        for name in ("load_prior_kg", "seeds"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, np.broadcast_to(np.asarray(v, dtype=float), (b,)).copy())
 
     def __len__(self):
         return len(self.goals_m)
 
+    @property
+    def target_goals_m(self) -> np.ndarray:
+        """The goal each rollout ends at: its switch goal where it switches before T + hold."""
+        if self.switch_goals_m is None:
+            return self.goals_m
+        return np.where(np.isfinite(self.switch_at_s)[:, None], self.switch_goals_m,
+                        self.goals_m)
+
     def take(self, idx) -> "Batch":
-        return Batch(self.goals_m[idx], self.loads_kg[idx], self.f1[idx], self.f2[idx])
+        def pick(v):
+            return None if v is None else v[idx]
+        return Batch(self.goals_m[idx], self.loads_kg[idx], self.f1[idx], self.f2[idx],
+                     pick(self.switch_goals_m), pick(self.switch_at_s),
+                     pick(self.load_prior_kg), pick(self.seeds))
 
 
 @dataclass
 class Outcome:
-    """Per-rollout results of a Batch (arrays of length B, positions (B, 2))."""
+    """Per-rollout results of a Batch (arrays of length B, positions (B, d))."""
 
     final_position_m: np.ndarray  # drive-side end effector at T
     hold_position_m: np.ndarray  # at T + hold
@@ -71,6 +105,9 @@ class Outcome:
     joint_limit_violation_rad: np.ndarray  # largest drive-side violation over the rollout
     ok: np.ndarray  # False where the rollout diverged
     violation_rad: np.ndarray | None = None  # (B, n_samples) drive-side violation over time
+    load_estimate_kg: np.ndarray | None = None  # online estimator: estimate at T
+    load_estimate_hold_kg: np.ndarray | None = None  # ... at T + hold
+    load_variance_kg2: np.ndarray | None = None  # its posterior variance at T
 
     @staticmethod
     def concatenate(parts: list["Outcome"]) -> "Outcome":
@@ -85,17 +122,25 @@ class Outcome:
 class RolloutEngine:
     """Runs Batches on one reusable bank Diagram (one per process)."""
 
-    def __init__(self, *, bank_size: int = DEFAULT_BANK_SIZE, config: DmpConfig = DmpConfig(),
-                 time_step: float = DEFAULT_TIME_STEP_S, hold_s: float = 1.0,
-                 richardson: bool = True):
-        if hold_s < 0:
-            raise ValueError(f"hold must be >= 0 s, got {hold_s}")
+    def __init__(self, *, arm: ArmModel, bank_size: int = DEFAULT_BANK_SIZE,
+                 config: DmpConfig = DmpConfig(), time_step: float = DEFAULT_TIME_STEP_S,
+                 hold_s: float = 1.0, richardson: bool = True,
+                 online: OnlineOptions | None = None):
+        """``online``: mix f2 inside the Diagram per arm (and estimate the load, switch goals)
+        -- see :class:`~dmp_drake.diagram.OnlineOptions`; Batches then need no f2."""
+        if not isinstance(arm, ArmModel):
+            raise TypeError(f"arm must be an ArmModel (dmp_drake.arm.load_model), got {arm!r}")
+        if not 0 <= hold_s <= 3600:
+            raise ValueError(f"hold must lie in [0, 3600] s, got {hold_s}")
         self.bank_size = bank_size
         self.config = config
         self.time_step = time_step
         self.richardson = richardson
         self.hold_s = hold_s
-        self.arm: ArmModel = load_arm_model()
+        self.arm: ArmModel = arm
+        if online is not None and not isinstance(online, OnlineOptions):
+            raise TypeError(f"online must be OnlineOptions, got {online!r}")
+        self.online = online
         self._banks: dict[tuple, RolloutDiagram] = {}
 
     @property
@@ -111,7 +156,8 @@ class RolloutEngine:
 
     def _bank(self, n: int, h: float) -> RolloutDiagram:
         if (n, h) not in self._banks:
-            self._banks[(n, h)] = build_diagram(n, config=self.config, time_step=h)
+            self._banks[(n, h)] = build_diagram(self.arm, n, config=self.config, time_step=h,
+                                                online=self.online)
         return self._banks[(n, h)]
 
     def goal_angles(self, goals_m) -> np.ndarray:
@@ -132,6 +178,8 @@ class RolloutEngine:
         return self._simulate(batch, len(batch))
 
     def _simulate(self, batch: Batch, n_arms: int) -> RolloutLog:
+        if self.online is not None:
+            return self._simulate_online(batch, n_arms)
         pad = n_arms - len(batch)
         goals = self.goal_angles(batch.goals_m)
         f1, f2, loads = batch.f1, batch.f2, batch.loads_kg
@@ -143,6 +191,27 @@ class RolloutEngine:
         def run(h):
             return self._bank(n_arms, h).run(goals_rad=goals, loads_kg=loads, f1_weights=f1,
                                              f2_weights=f2, duration_s=self.simulated_s)
+        fine = run(self.time_step)
+        return fine.extrapolated_with(run(2 * self.time_step)) if self.richardson else fine
+
+    def _simulate_online(self, batch: Batch, n_arms: int) -> RolloutLog:
+        b = len(batch)
+        rep = np.concatenate([np.arange(b), np.zeros(n_arms - b, dtype=int)])
+        d = self.arm.goal_dims
+
+        def pick(v, default):
+            return default[rep] if v is None else v[rep]
+        goals = batch.goals_m[rep]
+        kwargs = dict(
+            goals_m=goals, loads_kg=batch.loads_kg[rep], f1_weights=batch.f1[rep],
+            switch_goals_m=None if batch.switch_goals_m is None else batch.switch_goals_m[rep],
+            switch_at_s=None if batch.switch_at_s is None else batch.switch_at_s[rep],
+            load_prior_kg=None if batch.load_prior_kg is None else batch.load_prior_kg[rep],
+            seeds=pick(batch.seeds, np.arange(b, dtype=float)), duration_s=self.simulated_s)
+        assert goals.shape == (n_arms, d)
+
+        def run(h):
+            return self._bank(n_arms, h).run_online(**kwargs)
         fine = run(self.time_step)
         return fine.extrapolated_with(run(2 * self.time_step)) if self.richardson else fine
 
@@ -176,9 +245,13 @@ class RolloutEngine:
     def _failed(self, n: int, with_violations: bool) -> Outcome:
         inf = np.full(n, np.inf)
         steps = self._n_samples() if with_violations else None
-        return Outcome(np.full((n, 2), np.nan), np.full((n, 2), np.nan), inf.copy(), inf.copy(),
+        d = self.arm.goal_dims
+        online = self.online is not None and self.online.estimate_load
+        nan = np.full(n, np.nan)
+        return Outcome(np.full((n, d), np.nan), np.full((n, d), np.nan), inf.copy(), inf.copy(),
                        inf.copy(), inf.copy(), np.zeros(n, dtype=bool),
-                       np.full((n, steps), np.inf) if steps else None)
+                       np.full((n, steps), np.inf) if steps else None,
+                       *((nan.copy(), nan.copy(), nan.copy()) if online else (None,) * 3))
 
     def _n_samples(self) -> int:
         return int(round(self.simulated_s / self.sample_period_s)) + 1
@@ -187,12 +260,18 @@ class RolloutEngine:
         b = len(batch)
         T = self.config.duration_s
         drive = log.drive[:, :b]
-        ee = self.arm.forward_kinematics(drive)  # (n_samples, b, 2)
-        target = batch.goals_m[None]
+        ee = self.arm.forward_kinematics(drive)  # (n_samples, b, d)
+        goals = batch.target_goals_m
+        target = goals[None]
         dist = np.linalg.norm(ee - target, axis=-1)  # (n_samples, b)
         i_T = log.index_at(T)
         ee_hold = self.arm.forward_kinematics(log.drive_at(T + self.hold_s)[:b])
-        hold_error = np.linalg.norm(ee_hold - batch.goals_m, axis=-1)
+        hold_error = np.linalg.norm(ee_hold - goals, axis=-1)
+        estimates = (None,) * 3
+        if log.load_estimate is not None:
+            i_hold = int(np.argmin(np.abs(log.t - (T + self.hold_s))))
+            estimates = (log.load_estimate[i_T, :b].copy(), log.load_estimate[i_hold, :b].copy(),
+                         log.load_variance[i_T, :b].copy())
         in_hold = (log.t >= T - 1e-9) & (log.t <= T + self.hold_s + 1e-9)
         violation = self.arm.limit_violation_rad(drive)  # (n_samples, b)
         return Outcome(
@@ -200,7 +279,9 @@ class RolloutEngine:
             hold_error_m=hold_error, settle_error_m=dist[in_hold].mean(axis=0),
             joint_limit_violation_rad=violation.max(axis=0),
             ok=np.isfinite(dist).all(axis=0) & np.isfinite(hold_error),
-            violation_rad=violation.T.copy() if with_violations else None)
+            violation_rad=violation.T.copy() if with_violations else None,
+            load_estimate_kg=estimates[0], load_estimate_hold_kg=estimates[1],
+            load_variance_kg2=estimates[2])
 
 
 def _assign(out: Outcome, idx, sub: Outcome) -> None:

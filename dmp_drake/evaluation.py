@@ -1,7 +1,8 @@
 """The paper's evaluation (section 3.2, Fig. 3) and ``dmp-drake reproduce``.
 
 Goals resampled every 10 mm over the trained grid (26 x 11 = 286) x 5 loads = 1,430 rollouts,
-each with the shared f1 plus the trilinear mixture (x, y, load) of the 8 surrounding nodes' f2.
+each with the shared f1 plus the multilinear mixture (goal axes, load) of the 2^(d+1) surrounding
+nodes' f2 (trilinear, 8 nodes, for the paper's planar arm). Any model: its sidecar's grid.
 Per rollout: error at T, hold error at T + 1 s, largest joint-limit violation.
 """
 
@@ -45,24 +46,35 @@ def _resample(axis, step_m: float, name: str) -> np.ndarray:
 
 @dataclass
 class EvaluationGrid:
-    goals_m: np.ndarray  # (n, 2)
+    goals_m: np.ndarray  # (n, d)
     loads_kg: np.ndarray  # (n,)
-    xs: np.ndarray
-    ys: np.ndarray
+    axes: list  # the resampled goal axes, d arrays
     loads: np.ndarray
 
     def __len__(self):
         return len(self.goals_m)
+
+    @property
+    def xs(self) -> np.ndarray:
+        return self.axes[0]
+
+    @property
+    def ys(self) -> np.ndarray:
+        return self.axes[1]
+
+    @property
+    def goal_dims(self) -> int:
+        return len(self.axes)
 
 
 def evaluation_grid(weights: TrainedWeights, step_m: float = 0.010,
                     loads_kg=EVAL_LOADS_KG) -> EvaluationGrid:
     """Goals every ``step_m`` over the trained grid (ends included) x ``loads_kg``."""
     g = weights.grid
-    axes = [_resample(a, step_m, name) for a, name in ((g.xs, "x"), (g.ys, "y"))]
-    xs, ys = axes
-    if len(xs) * len(ys) > MAX_EVALUATION_GOALS:
-        raise UsageError(f"a {1e3 * step_m:g} mm step gives {len(xs) * len(ys)} goals, more "
+    axes = [_resample(a, step_m, name) for a, name in zip(g.goal_axes, "xyz")]
+    n_goals = int(np.prod([len(a) for a in axes]))
+    if n_goals > MAX_EVALUATION_GOALS:
+        raise UsageError(f"a {1e3 * step_m:g} mm step gives {n_goals} goals, more "
                          f"than the {MAX_EVALUATION_GOALS} allowed")
     loads = np.asarray(loads_kg, dtype=float).ravel()
     if loads.size == 0 or not np.all(np.isfinite(loads)):
@@ -74,25 +86,26 @@ def evaluation_grid(weights: TrainedWeights, step_m: float = 0.010,
         if not g.loads_kg[0] - 1e-12 <= m <= g.loads_kg[-1] + 1e-12:
             raise UsageError(f"evaluation load {m} kg is outside the trained range "
                              f"[{g.loads_kg[0]}, {g.loads_kg[-1]}] kg")
-    mx, my, ml = np.meshgrid(xs, ys, loads, indexing="ij")
-    order = np.lexsort((mx.ravel(), my.ravel(), ml.ravel()))  # by load, then y, then x
-    goals = np.stack([mx.ravel(), my.ravel()], axis=1)[order]
-    return EvaluationGrid(goals, ml.ravel()[order], xs, ys, loads)
+    mesh = [m.ravel() for m in np.meshgrid(*axes, loads, indexing="ij")]
+    order = np.lexsort(mesh)  # by load, then the last goal axis, ..., then x
+    goals = np.stack(mesh[:-1], axis=1)[order]
+    return EvaluationGrid(goals, mesh[-1][order], axes, loads)
 
 
 def mixture_batch(weights: TrainedWeights, goals_m, loads_kg) -> Batch:
-    """f1 plus the trilinear f2 mixture for each (goal, load), eq. (8)."""
+    """f1 plus the multilinear f2 mixture for each (goal, load), eq. (8)."""
     f2 = np.array([weights.mixed_f2(g, m) for g, m in zip(goals_m, loads_kg)])
     return Batch(goals_m, loads_kg, weights.f1, f2)
 
 
-def evaluate(weights: TrainedWeights, grid: EvaluationGrid, *, workers=None,
-             hold_s: float = 1.0) -> Outcome:
-    with ParallelEngine(workers=workers, config=weights.config, hold_s=hold_s) as engine:
+def evaluate(weights: TrainedWeights, grid: EvaluationGrid, arm, *, workers=None,
+             hold_s: float = 1.0, executor=None) -> Outcome:
+    with ParallelEngine(workers=workers, executor=executor, arm=arm, config=weights.config,
+                        hold_s=hold_s) as engine:
         return engine.run(mixture_batch(weights, grid.goals_m, grid.loads_kg))
 
 
-def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome) -> dict:
+def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome, arm=None) -> dict:
     per_load = []
     for m in grid.loads:
         sel = np.isclose(grid.loads_kg, m)
@@ -106,6 +119,7 @@ def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome) -> di
     worst_hold = int(np.argmax(out.hold_error_m))
     meta = weights.metadata
     return dict(
+        model=None if arm is None else arm.name, goal_dims=grid.goal_dims,
         rollouts=len(grid), max_error_m=float(out.error_m.max()),
         mean_error_m=float(out.error_m.mean()),
         max_hold_error_m=float(out.hold_error_m.max()),
@@ -129,10 +143,12 @@ def write_csv(path: Path, grid: EvaluationGrid, out: Outcome) -> None:
     f = io.StringIO(newline="")
     if True:
         w = csv.writer(f)
-        w.writerow(["goal_x_m", "goal_y_m", "load_kg", "final_x_m", "final_y_m", "error_m",
-                    "hold_x_m", "hold_y_m", "hold_error_m", "joint_limit_violation_rad", "ok"])
+        names = "xyz"[:grid.goal_dims]
+        w.writerow([*(f"goal_{a}_m" for a in names), "load_kg", *(f"final_{a}_m" for a in names),
+                    "error_m", *(f"hold_{a}_m" for a in names), "hold_error_m",
+                    "joint_limit_violation_rad", "ok"])
         for i in range(len(grid)):
-            w.writerow([f"{grid.goals_m[i, 0]:.4f}", f"{grid.goals_m[i, 1]:.4f}",
+            w.writerow([*(f"{v:.4f}" for v in grid.goals_m[i]),
                         f"{grid.loads_kg[i]:.4f}",
                         *(f"{v:.7f}" for v in out.final_position_m[i]), f"{out.error_m[i]:.7e}",
                         *(f"{v:.7f}" for v in out.hold_position_m[i]),
@@ -155,6 +171,17 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _verified_lines(summary: dict) -> str:
+    v = summary.get("verified")
+    if not v:
+        return ""
+    return (f"- Verified: the worst {v['rollouts']} rollouts re-run on the exact reference "
+            f"(continuous plant, {v['integrator']} at accuracy {v['accuracy']:g}): max error "
+            f"{1e3 * v['max_error_m']:.3f} mm at T, {1e3 * v['max_hold_error_m']:.3f} mm at "
+            f"T + 1 s, joint-limit violation {v['max_joint_limit_violation_rad']:.1e} rad "
+            f"(every 1 ms); the engine is within {1e3 * v['max_engine_deviation_m']:.3f} mm of it.\n")
+
+
 def report(summary: dict, seconds: float) -> str:
     ok = "meets" if summary["meets_target"] else "does NOT meet"
     return f"""# dmp_drake reproduction of Basa & Schneider, Fig. 3
@@ -164,7 +191,7 @@ trained by `{summary['training_command']}`).
 
 {summary['rollouts']} rollouts: goals every {1e3 * (summary['grid_step_m'] or 0):.0f} mm over the
 trained grid, loads {', '.join(f'{m:.3f}' for m in summary['loads_kg'])} kg; each with f1 plus
-the trilinear mixture of the 8 surrounding nodes' f2. Evaluation took {seconds:.1f} s.
+the multilinear mixture of the {2 ** (summary['goal_dims'] + 1)} surrounding nodes' f2. Model `{summary['model']}`. Evaluation took {seconds:.1f} s.
 
 {table(summary)}
 
@@ -175,11 +202,63 @@ the trilinear mixture of the 8 surrounding nodes' f2. Evaluation took {seconds:.
 - Largest joint-limit violation: {summary['max_joint_limit_violation_rad']:.2e} rad;
   diverged rollouts: {summary['diverged']}.
 - The result {ok} the 2 mm target at T and T + 1 s with no joint-limit violation.
-
+{_verified_lines(summary)}
 Figures: `error_surfaces.png` (Fig. 3 a-e, one colour scale, training nodes marked),
 `hold_error_surfaces.png`, `error_vs_load.png`, `learning_curves.png` (if the weights came with
 learning curves).
 """
+
+
+#: The exact reference: continuous plant and DMP, error-controlled explicit RK5 at this
+#: accuracy, logged every millisecond (at 1e-8 the same rollouts move by < 1e-8 m).
+REFERENCE_INTEGRATOR = "runge_kutta5"
+REFERENCE_ACCURACY = 1e-10
+REFERENCE_LOG_S = 0.001
+
+
+def reference_rollouts(arm, config, batch: Batch, *, hold_s: float = 1.0) -> dict:
+    """The rollouts of ``batch`` on the continuous, tight-tolerance reference, as one bank.
+
+    Returns positions at T and T + hold, their errors, and the largest joint-limit violation
+    over every millisecond of the rollout (arrays of length B)."""
+    from .diagram import build_diagram
+    n = len(batch)
+    rd = build_diagram(arm, n, config=config, time_step=None, log_period_s=REFERENCE_LOG_S)
+    rd.set_accuracy(REFERENCE_ACCURACY, REFERENCE_INTEGRATOR)
+    goals = np.array([arm.inverse_kinematics(g) for g in batch.goals_m])
+    T = config.duration_s
+    log = rd.run(goals_rad=goals, loads_kg=batch.loads_kg, f1_weights=batch.f1,
+                 f2_weights=batch.f2, duration_s=T + hold_s)
+    at_T = arm.forward_kinematics(log.drive_at(T))
+    at_hold = arm.forward_kinematics(log.drive_at(T + hold_s))
+    return dict(final_position_m=at_T, hold_position_m=at_hold,
+                error_m=np.linalg.norm(at_T - batch.goals_m, axis=1),
+                hold_error_m=np.linalg.norm(at_hold - batch.goals_m, axis=1),
+                joint_limit_violation_rad=arm.limit_violation_rad(log.drive).max(axis=0))
+
+
+def verify_worst(arm, weights: TrainedWeights, grid: EvaluationGrid, out: Outcome, k: int, *,
+                 hold_s: float = 1.0) -> dict | None:
+    """Re-run the worst ``k`` rollouts (half by error at T, half by error at T + hold, the
+    union) on the exact reference; the headline numbers quoted in the README are these."""
+    if k <= 0:
+        return None
+    ok = np.flatnonzero(out.ok)
+    by_T = ok[np.argsort(out.error_m[ok])[::-1][:max(1, (k + 1) // 2)]]
+    by_hold = ok[np.argsort(out.hold_error_m[ok])[::-1][:max(1, k // 2)]]
+    idx = np.unique(np.concatenate([by_T, by_hold]))
+    batch = mixture_batch(weights, grid.goals_m[idx], grid.loads_kg[idx])
+    ref = reference_rollouts(arm, weights.config, batch, hold_s=hold_s)
+    dev = np.linalg.norm(ref["final_position_m"] - out.final_position_m[idx], axis=1)
+    dev_hold = np.linalg.norm(ref["hold_position_m"] - out.hold_position_m[idx], axis=1)
+    return dict(rollouts=int(idx.size), integrator=REFERENCE_INTEGRATOR,
+                accuracy=REFERENCE_ACCURACY,
+                max_error_m=float(ref["error_m"].max()),
+                max_hold_error_m=float(ref["hold_error_m"].max()),
+                max_joint_limit_violation_rad=float(ref["joint_limit_violation_rad"].max()),
+                max_engine_deviation_m=float(max(dev.max(), dev_hold.max())),
+                engine_max_error_m=float(out.error_m[idx].max()),
+                engine_max_hold_error_m=float(out.hold_error_m[idx].max()))
 
 
 OUTPUT_FILES = ("rollouts.csv", "summary.json", "report.md", "error_surfaces.png",
@@ -204,8 +283,9 @@ def learning_curves_of(weights: TrainedWeights) -> dict | None:
     return curves or None
 
 
-def reproduce(weights: TrainedWeights | None, out_dir: Path, *, step_m=0.010,
-              loads_kg=EVAL_LOADS_KG, workers=None, train=None) -> dict:
+def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.010,
+              loads_kg=EVAL_LOADS_KG, workers=None, train=None, executor=None,
+              verify: int = 0) -> dict:
     """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
 
     Everything is checked before the first rollout (grid step, loads, learning curves, that
@@ -216,7 +296,8 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, *, step_m=0.010,
     """
     from .engine import check_workers
     from .plots import plot_error_surfaces, plot_error_vs_load, plot_learning_curves
-    check_workers(workers)
+    if executor is None:
+        check_workers(workers)
     out_dir = Path(out_dir)
     if weights is not None:
         grid = evaluation_grid(weights, step_m, loads_kg)
@@ -230,10 +311,14 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, *, step_m=0.010,
                 grid = evaluation_grid(weights, step_m, loads_kg)
                 curves = learning_curves_of(weights)
             t0 = time.perf_counter()
-            out = evaluate(weights, grid, workers=workers)
+            out = evaluate(weights, grid, arm, workers=workers, executor=executor)
             seconds = time.perf_counter() - t0
-            summary = summarise(weights, grid, out)
+            summary = summarise(weights, grid, out, arm)
             summary["evaluation_seconds"] = round(seconds, 2)
+            t1 = time.perf_counter()
+            summary["verified"] = verify_worst(arm, weights, grid, out, verify)
+            if summary["verified"] is not None:
+                summary["verified"]["seconds"] = round(time.perf_counter() - t1, 1)
             if train is not None:  # the weights now live in out_dir/weights
                 summary["weights"] = display_path(out_dir / "weights" / weights.path.name)
             write_csv(tmp / "rollouts.csv", grid, out)

@@ -1,9 +1,13 @@
-"""Mixing coefficients b of eq. (8) by trilinear interpolation in (x, y, load), paper Fig. 3(f).
+"""Mixing coefficients b of eq. (8): multilinear interpolation over (goal axes..., load).
 
-The grid nodes are the Cartesian product ``xs x ys x loads``; node (i, j, l) has the flat index
-``(i * len(ys) + j) * len(loads) + l`` (C order). For a query inside the grid, b has at most 8
-non-zero entries (the corners of the surrounding cell), all in [0, 1], summing to 1; each is the
-volume of the opposite sub-cuboid, b_i = 1 - v_i in the paper's wording.
+The paper mixes over (x, y, load) -- trilinear, Fig. 3(f). Here the goal has d axes (x, y for a
+planar arm; x, y, z for a spatial one) and the load is the last axis, so a query inside the grid
+has at most 2^(d+1) non-zero coefficients (the corners of the surrounding cell), all in
+[0, 1], summing to 1; each is the volume of the opposite sub-cell (b_i = 1 - v_i in the paper's
+wording). For d = 2 this is exactly the paper's trilinear mixture.
+
+Node order: the Cartesian product of the axes in C order (the load varies fastest): node
+(i, j, l) of a planar grid has the flat index ``(i * len(ys) + j) * len(loads) + l``.
 """
 
 from __future__ import annotations
@@ -19,64 +23,107 @@ class OutsideGridError(DmpDrakeError, ValueError):
     """A query lies outside the trained grid and extrapolation was not asked for."""
 
 
+_AXIS_NAMES = ("x", "y", "z")
+
+
 @dataclass(frozen=True)
 class NodeGrid:
-    """The trained grid: goal x (m), goal y (m) and load (kg) axes, each strictly increasing."""
+    """The trained grid: d goal axes (m) and the load axis (kg), each strictly increasing."""
 
-    xs: tuple[float, ...]
-    ys: tuple[float, ...]
+    goal_axes: tuple[tuple[float, ...], ...]
     loads_kg: tuple[float, ...]
 
     def __post_init__(self):
-        for name, axis in (("xs", self.xs), ("ys", self.ys), ("loads_kg", self.loads_kg)):
+        axes = tuple(tuple(float(v) for v in np.asarray(a, dtype=float).ravel())
+                     for a in self.goal_axes)
+        object.__setattr__(self, "goal_axes", axes)
+        object.__setattr__(self, "loads_kg", tuple(float(v) for v in
+                                                   np.asarray(self.loads_kg, dtype=float).ravel()))
+        if not 1 <= len(axes) <= 3:
+            raise ValueError(f"a grid needs 1 to 3 goal axes, got {len(axes)}")
+        for name, axis in (*zip(_AXIS_NAMES, axes), ("loads_kg", self.loads_kg)):
             a = np.asarray(axis, dtype=float)
-            if a.ndim != 1 or a.size < 2 or np.any(np.diff(a) <= 0):
-                raise ValueError(f"grid axis {name} needs >= 2 strictly increasing values, "
-                                 f"got {axis}")
+            if a.size < 2 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
+                raise ValueError(f"grid axis {name} needs >= 2 finite, strictly increasing "
+                                 f"values, got {list(axis)}")
+
+    @classmethod
+    def planar(cls, xs, ys, loads_kg) -> "NodeGrid":
+        return cls((tuple(xs), tuple(ys)), tuple(loads_kg))
 
     @property
-    def shape(self) -> tuple[int, int, int]:
-        return len(self.xs), len(self.ys), len(self.loads_kg)
+    def goal_dims(self) -> int:
+        return len(self.goal_axes)
+
+    @property
+    def xs(self) -> tuple[float, ...]:
+        return self.goal_axes[0]
+
+    @property
+    def ys(self) -> tuple[float, ...]:
+        return self.goal_axes[1]
+
+    @property
+    def axes(self) -> tuple[tuple[float, ...], ...]:
+        """Every axis, the load last."""
+        return (*self.goal_axes, self.loads_kg)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(a) for a in self.axes)
 
     @property
     def n_nodes(self) -> int:
         return int(np.prod(self.shape))
 
     def nodes(self) -> np.ndarray:
-        """All nodes as rows (x_m, y_m, load_kg), in flat-index order."""
-        gx, gy, gl = np.meshgrid(self.xs, self.ys, self.loads_kg, indexing="ij")
-        return np.stack([gx.ravel(), gy.ravel(), gl.ravel()], axis=1)
+        """All nodes as rows (goal..., load_kg), in flat-index order."""
+        mesh = np.meshgrid(*self.axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1)
 
-    def contains(self, x_m: float, y_m: float, load_kg: float, tol: float = 1e-9) -> bool:
-        return all(a[0] - tol <= v <= a[-1] + tol for v, a in
-                   ((x_m, self.xs), (y_m, self.ys), (load_kg, self.loads_kg)))
+    def contains(self, goal_m, load_kg: float, tol: float = 1e-9) -> bool:
+        query = [*np.asarray(goal_m, dtype=float).ravel(), float(load_kg)]
+        return all(a[0] - tol <= v <= a[-1] + tol for v, a in zip(query, self.axes))
 
-    def coefficients(self, x_m: float, y_m: float, load_kg: float, *,
-                     extrapolate: bool = False) -> np.ndarray:
-        """Trilinear mixing coefficients b (length ``n_nodes``) for one query."""
-        query = np.array([x_m, y_m, load_kg], dtype=float)
-        if not np.all(np.isfinite(query)):
-            raise ValueError(f"mixing query must be finite, got {query.tolist()}")
-        if not extrapolate and not self.contains(x_m, y_m, load_kg):
+    def describe(self) -> str:
+        parts = [f"{n} in [{a[0]}, {a[-1]}] m" for n, a in zip(_AXIS_NAMES, self.goal_axes)]
+        return ", ".join(parts) + f", load in [{self.loads_kg[0]}, {self.loads_kg[-1]}] kg"
+
+    def coefficients(self, *query, extrapolate: bool = False) -> np.ndarray:
+        """Multilinear mixing coefficients b (length ``n_nodes``) for one query.
+
+        ``coefficients(goal_m, load_kg)`` or, unpacked, ``coefficients(x, y, load_kg)``.
+        """
+        if len(query) == 2 and np.ndim(query[0]) == 1:
+            goal, load = np.asarray(query[0], dtype=float), float(query[1])
+        else:
+            goal, load = np.asarray(query[:-1], dtype=float), float(query[-1])
+        if goal.size != self.goal_dims:
+            raise ValueError(f"mixing query needs {self.goal_dims} goal coordinates, got "
+                             f"{goal.size}")
+        q = np.append(goal, load)
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"mixing query must be finite, got {q.tolist()}")
+        if not extrapolate and not self.contains(goal, load):
             raise OutsideGridError(
-                f"goal ({x_m:.4f}, {y_m:.4f}) m with load {load_kg:.3f} kg lies outside the "
-                f"trained grid x in [{self.xs[0]}, {self.xs[-1]}] m, y in [{self.ys[0]}, "
-                f"{self.ys[-1]}] m, load in [{self.loads_kg[0]}, {self.loads_kg[-1]}] kg")
+                "goal (" + ", ".join(f"{v:.4f}" for v in goal) + f") m with load {load:.3f} kg "
+                f"lies outside the trained grid {self.describe()}")
         cells, fractions = [], []
-        for v, axis in zip(query, (self.xs, self.ys, self.loads_kg)):
+        for v, axis in zip(q, self.axes):
             a = np.asarray(axis, dtype=float)
             i = int(np.clip(np.searchsorted(a, v, side="right") - 1, 0, a.size - 2))
             cells.append(i)
             fractions.append((v - a[i]) / (a[i + 1] - a[i]))
         b = np.zeros(self.shape)
-        for corner in np.ndindex(2, 2, 2):
+        dims = len(self.shape)
+        for corner in np.ndindex(*(2,) * dims):
             weight = 1.0
-            for d in range(3):
+            for d in range(dims):
                 weight *= fractions[d] if corner[d] else 1.0 - fractions[d]
-            b[cells[0] + corner[0], cells[1] + corner[1], cells[2] + corner[2]] += weight
+            b[tuple(c + k for c, k in zip(cells, corner))] += weight
         return b.ravel()
 
 
 #: The paper's grid (SPEC section 3): 6 x 3 goals, 50 mm apart, and 2 loads.
-PAPER_GRID = NodeGrid(xs=(0.25, 0.30, 0.35, 0.40, 0.45, 0.50), ys=(-0.05, 0.0, 0.05),
-                      loads_kg=(0.3, 0.6))
+PAPER_GRID = NodeGrid.planar(xs=(0.25, 0.30, 0.35, 0.40, 0.45, 0.50), ys=(-0.05, 0.0, 0.05),
+                             loads_kg=(0.3, 0.6))

@@ -30,12 +30,14 @@ from typing import ClassVar
 
 import numpy as np
 
+from .errors import DmpDrakeError
+
 from .pi2 import Pi2
 
 OPTIMIZERS = ("pi2", "pibb", "cmaes")
 
 
-class OptimizerError(ValueError):
+class OptimizerError(DmpDrakeError, ValueError):
     """A bad optimiser name or setting, or a checkpoint state that does not fit."""
 
 

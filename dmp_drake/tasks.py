@@ -21,7 +21,6 @@ probability 0 in the PI2 update.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,34 +50,17 @@ def terminal_cost_mm(outcome: Outcome) -> np.ndarray:
 
 
 def static_f2(arm: ArmModel, config: DmpConfig, goal_m, load_kg: float) -> np.ndarray:
-    """f2 weights that hold the drive side at the goal at rest, all bases equal (2, M).
+    """f2 weights that hold the drive side at the goal at rest, all bases equal (n_joints, M).
 
     At rest eq. (5) gives y = g + f2 / (alpha_z beta_z); holding the link at theta* = IK(goal)
-    needs the gear at q* = theta* + G(theta*)/k (the springs carry gravity), so
-    f2 = alpha_z beta_z G(theta*) / k. This is the warm start of every f2.
+    needs the gear at q* = theta* + G(theta*)/k (the springs carry gravity, G from Drake's
+    gravity forces of the arm and its load), so f2 = alpha_z beta_z G(theta*) / k. This is the
+    warm start of every f2.
     """
     theta = arm.inverse_kinematics(goal_m)
-    g = gravity_torque_from_drake(theta, load_kg)
+    g = arm.gravity_torque(theta, load_kg)
     value = config.alpha_z * config.beta_z * g / np.array(arm.stiffness)
     return np.repeat(value[:, None], config.n_f2, axis=1)
-
-
-def gravity_torque_from_drake(theta, load_kg: float) -> np.ndarray:
-    """-tau_g(theta) from Drake's MultibodyPlant (the torque the springs must supply)."""
-    plant, ctx = _gravity_plant()
-    plant.GetBodyByName("load").SetMass(ctx, float(load_kg))
-    plant.SetPositions(ctx, np.asarray(theta, dtype=float))
-    return -plant.CalcGravityGeneralizedForces(ctx)
-
-
-@functools.lru_cache(maxsize=1)
-def _gravity_plant():
-    from pydrake.multibody.plant import MultibodyPlant
-    from .diagram import add_compliant_arms
-    plant = MultibodyPlant(0.0)
-    add_compliant_arms(plant)
-    plant.Finalize()
-    return plant, plant.CreateDefaultContext()
 
 
 @dataclass
@@ -165,9 +147,10 @@ class F1Task:
 
 
 def f1_training_cases(arm: ArmModel, config: DmpConfig, grid) -> list:
-    """The grid's four corners and its centre, each with the lightest and heaviest load."""
-    xs, ys = grid.xs, grid.ys
-    goals = [(xs[0], ys[0]), (xs[0], ys[-1]), (xs[-1], ys[0]), (xs[-1], ys[-1]),
-             (0.5 * (xs[0] + xs[-1]), 0.5 * (ys[0] + ys[-1]))]
+    """The goal box's 2^d corners and its centre, each with the lightest and heaviest load."""
+    import itertools
+    ends = [(a[0], a[-1]) for a in grid.goal_axes]
+    goals = [tuple(c) for c in itertools.product(*ends)]
+    goals.append(tuple(0.5 * (a[0] + a[-1]) for a in grid.goal_axes))
     loads = (grid.loads_kg[0], grid.loads_kg[-1])
     return [(np.array(g), m, static_f2(arm, config, g, m)) for g in goals for m in loads]

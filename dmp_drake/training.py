@@ -39,8 +39,9 @@ from .config import DmpConfig
 from .engine import Batch, Outcome, ParallelEngine
 from .errors import CheckpointError, OutputError, TrainingError
 from .files import NpzError, atomic_write, load_tree, save_tree
-from .mixing import PAPER_GRID, NodeGrid
-from .pi2 import Pi2
+from .arm import ArmModel
+from .mixing import NodeGrid
+from .optimizers import Optimizer, make_optimizer
 from .tasks import CostSampling, F1Task, F2Task, f1_training_cases, static_f2
 from .weights import TrainedWeights
 
@@ -59,7 +60,8 @@ class Protocol:
     noise_decay: float = 0.98
     h: float = 10.0
     cost_stride: int = 2  # PI2 time steps every 2 engine samples: 40 ms
-    episodic: bool = False
+    episodic: bool = False  # PI^BB: the same as optimizer="pibb"
+    optimizer: str = "pi2"  # pi2 | pibb | cmaes (dmp_drake.optimizers)
 
 
 PROTOCOLS = {
@@ -114,11 +116,13 @@ def _progress(total: int, initial: int, desc: str):
 
 @dataclass
 class Job:
-    """One PI2 run: a task, its optimiser, the best noise-free weights seen, its curve."""
+    """One optimiser run: a task, its optimiser, the best noise-free weights seen, its curve.
+
+    ``pi2`` holds any :class:`~dmp_drake.optimizers.Optimizer` (the name is historical)."""
 
     key: tuple
     task: object
-    pi2: Pi2
+    pi2: Optimizer
     best_theta: np.ndarray = None
     best_cost: float = np.inf
     curve: list = field(default_factory=list)  # per update: (cost, error_T_m, hold_error_m)
@@ -188,17 +192,24 @@ class Trainer:
 
     protocol: Protocol
     out_dir: Path
+    arm: ArmModel = field(kw_only=True)
     name: str | None = None  # file stem; default: weights_stem(protocol.name)
     seed: int = 0
     workers: int | None = None
-    grid: NodeGrid = PAPER_GRID
+    grid: NodeGrid | None = None  # default: the arm's trained grid
     config: DmpConfig = field(default_factory=DmpConfig)
     command: str = ""
     executor: object = None
     force: bool = False  # overwrite finished weights / write into the package's models/
+    f1_start: np.ndarray | None = None  # f1's starting point (e.g. fitted to a demonstration)
 
     def __post_init__(self):
         self.out_dir = Path(self.out_dir)
+        if self.grid is None:
+            self.grid = self.arm.grid
+        if self.grid.goal_dims != self.arm.goal_dims:
+            raise TrainingError(f"a grid of {self.grid.goal_dims} goal axes does not fit "
+                                f"{self.arm.name} ({self.arm.goal_dims} task dimensions)")
         if self.name is None:
             self.name = weights_stem(self.protocol.name)
         self.checkpoint_path = self.out_dir / f"{self.name}.checkpoint.npz"
@@ -209,17 +220,23 @@ class Trainer:
         return CostSampling(engine.local.sample_period_s, engine.local.simulated_s,
                             self.protocol.cost_stride)
 
-    def _pi2(self, theta0, features, noise, time_weighting, seed) -> Pi2:
+    def _pi2(self, theta0, features, noise, time_weighting, seed) -> Optimizer:
         p = self.protocol
-        return Pi2(theta0, features, noise_std=noise, noise_decay=p.noise_decay,
-                   n_rollouts=p.rollouts_per_update, n_reuse=p.reuse, h=p.h,
-                   time_weighting=time_weighting, episodic=p.episodic, seed=seed)
+        name = "pibb" if p.episodic and p.optimizer == "pi2" else p.optimizer
+        return make_optimizer(name, theta0, features, noise_std=noise, noise_decay=p.noise_decay,
+                              n_rollouts=p.rollouts_per_update, n_reuse=p.reuse, h=p.h,
+                              time_weighting=time_weighting, seed=seed)
 
     def f1_jobs(self, engine) -> list[Job]:
         arm = engine.local.arm
         task = F1Task(f1_training_cases(arm, self.config, self.grid), self._sampling(engine),
                       self.config)
-        theta0 = np.zeros((2, self.config.n_f1))
+        theta0 = np.zeros((self.arm.n_joints, self.config.n_f1))
+        if self.f1_start is not None:
+            theta0 = np.asarray(self.f1_start, dtype=float)
+            if theta0.shape != (self.arm.n_joints, self.config.n_f1):
+                raise TrainingError(f"f1 starting weights must have shape "
+                                    f"{(self.arm.n_joints, self.config.n_f1)}, got {theta0.shape}")
         return [Job(("f1", t), task, self._pi2(theta0, task.features(), self.protocol.f1_noise,
                                                "remaining", seed=self.seed * 1000 + t))
                 for t in range(self.protocol.f1_trials)]
@@ -228,9 +245,10 @@ class Trainer:
         arm = engine.local.arm
         jobs = []
         nodes = self.grid.nodes() if nodes is None else nodes
-        for k, (x, y, m) in enumerate(nodes):
-            task = F2Task(np.array([x, y]), float(m), f1, self._sampling(engine), self.config)
-            theta0 = static_f2(arm, self.config, (x, y), m)
+        for k, node in enumerate(nodes):
+            goal, m = np.array(node[:-1]), float(node[-1])
+            task = F2Task(goal, m, f1, self._sampling(engine), self.config)
+            theta0 = static_f2(arm, self.config, goal, m)
             for t in range(self.protocol.f2_trials):
                 # one seed per trial, shared by all nodes: neighbouring nodes explore alike,
                 # meant to keep their f2 functions alike and their mixtures smooth
@@ -242,15 +260,18 @@ class Trainer:
     # -- checkpoints -------------------------------------------------------------------------
     def inputs(self, only: str, f1_init: np.ndarray | None) -> dict:
         """Everything that shapes the result; a checkpoint resumes only under equal inputs."""
-        f1_source = None
-        if f1_init is not None:
-            a = np.ascontiguousarray(f1_init, dtype=float)
-            f1_source = hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()
+        def sha(a):
+            if a is None:
+                return None
+            a = np.ascontiguousarray(a, dtype=float)
+            return hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()
+        f1_source = sha(f1_init)
         return dict(protocol=asdict(self.protocol), seed=self.seed, config=self.config.to_dict(),
-                    grid=dict(xs=list(self.grid.xs), ys=list(self.grid.ys),
+                    model=self.arm.name, model_fingerprint=self.arm.fingerprint(),
+                    grid=dict(goal_axes=[list(a) for a in self.grid.goal_axes],
                               loads_kg=list(self.grid.loads_kg)),
                     cost=tasks.cost_constants(), only=only, f1_source_sha256=f1_source,
-                    name=self.name)
+                    f1_start_sha256=sha(self.f1_start), name=self.name)
 
     def _save_checkpoint(self, state: dict) -> None:
         save_tree(self.checkpoint_path, state)
@@ -333,7 +354,7 @@ class Trainer:
         state = self._load_checkpoint(inputs) if resume else None
         base = dict(inputs=inputs)
         t_start = time.perf_counter()
-        with ParallelEngine(workers=self.workers, executor=self.executor,
+        with ParallelEngine(workers=self.workers, executor=self.executor, arm=self.arm,
                             config=self.config) as engine:
             # phase 1: f1
             f1 = f1_init
@@ -362,9 +383,9 @@ class Trainer:
                 self._save_checkpoint({**base, "phase": "f2", "update": 0, "f1": f1,
                                        "f1_curves": f1_curves, "jobs": None})
             if f1 is None:
-                f1 = np.zeros((2, self.config.n_f1))
+                f1 = np.zeros((self.arm.n_joints, self.config.n_f1))
             if only == "f1":
-                f2 = np.array([static_f2(engine.local.arm, self.config, n[:2], n[2])
+                f2 = np.array([static_f2(self.arm, self.config, n[:-1], n[-1])
                                for n in self.grid.nodes()])
                 return self._finish(f1, f2, f1_curves, None, only, time.perf_counter() - t_start,
                                 engine=_engine_settings(engine))
@@ -386,7 +407,7 @@ class Trainer:
             if done < self.protocol.f2_updates:
                 return None
             n_nodes = self.grid.n_nodes
-            f2 = np.empty((n_nodes, 2, self.config.n_f2))
+            f2 = np.empty((n_nodes, self.arm.n_joints, self.config.n_f2))
             node_curves = []
             for k in range(n_nodes):
                 trials = [j for j in jobs if j.key[1] == k]
@@ -403,6 +424,7 @@ class Trainer:
     def _finish(self, f1, f2, f1_curves, f2_curves, only, seconds, node_costs=None,
                 node_errors=None, engine=None) -> TrainedWeights:
         meta = dict(
+            model=self.arm.record(),
             protocol=asdict(self.protocol), seed=self.seed, command=self.command,
             package_version=__version__, trained=only, training_seconds=round(seconds, 1),
             engine=engine, node_best_cost=node_costs,

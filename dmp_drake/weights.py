@@ -1,8 +1,10 @@
 """Trained weights on disk: ``NAME.npz`` (arrays) beside ``NAME.json`` (metadata).
 
-The npz holds ``f1_weights`` (2, N), ``f2_weights`` (n_nodes, 2, M) and the grid axes; the JSON
-holds the DMP configuration, the protocol, the seed, the command that produced the file and
-the package version. Loading checks every shape against the metadata: a wrong shape or a
+The npz holds ``f1_weights`` (n_joints, N), ``f2_weights`` (n_nodes, n_joints, M) and the grid
+axes (``grid_xs``, ``grid_ys``, ``grid_zs`` for a 3-D goal, ``grid_loads_kg``); the JSON holds
+the model they were trained for (name and fingerprint of its physics and grid), the DMP
+configuration, the protocol, the seed, the command that produced the file and the package
+version. ``load_weights(path, arm)`` refuses weights of another model. Loading checks every shape against the metadata: a wrong shape or a
 corrupt file is a :class:`WeightsError` that says what is wrong, never a silent default.
 """
 
@@ -34,8 +36,8 @@ class WeightsError(DmpDrakeError, ValueError):
 class TrainedWeights:
     """f1 (shared by every goal and load) and one f2 per grid node."""
 
-    f1: np.ndarray  # (2, N)
-    f2: np.ndarray  # (n_nodes, 2, M), node order of NodeGrid
+    f1: np.ndarray  # (n_joints, N)
+    f2: np.ndarray  # (n_nodes, n_joints, M), node order of NodeGrid
     grid: NodeGrid
     config: DmpConfig = field(default_factory=DmpConfig)
     metadata: dict = field(default_factory=dict)
@@ -44,8 +46,9 @@ class TrainedWeights:
     def __post_init__(self):
         self.f1 = np.asarray(self.f1, dtype=float)
         self.f2 = np.asarray(self.f2, dtype=float)
-        expect_f1 = (2, self.config.n_f1)
-        expect_f2 = (self.grid.n_nodes, 2, self.config.n_f2)
+        ndof = self.f1.shape[0] if self.f1.ndim == 2 and 1 <= self.f1.shape[0] <= 64 else 2
+        expect_f1 = (ndof, self.config.n_f1)
+        expect_f2 = (self.grid.n_nodes, ndof, self.config.n_f2)
         if self.f1.shape != expect_f1:
             raise WeightsError(f"f1 weights must have shape {expect_f1}, got {self.f1.shape}")
         if self.f2.shape != expect_f2:
@@ -56,20 +59,24 @@ class TrainedWeights:
                 raise WeightsError(f"{name} weights contain NaN or infinity")
 
     def mixed_f2(self, goal_m, load_kg: float, *, extrapolate: bool = False) -> np.ndarray:
-        """Trilinear mixture of the node f2 weights for one goal and load, (2, M); eq. (8)."""
-        b = self.grid.coefficients(goal_m[0], goal_m[1], load_kg, extrapolate=extrapolate)
+        """Multilinear mixture of the node f2 weights for one goal and load, (n, M); eq. (8)."""
+        b = self.grid.coefficients(np.asarray(goal_m, dtype=float), load_kg,
+                                   extrapolate=extrapolate)
         return np.tensordot(b, self.f2, axes=1)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (.npz) and its .json atomically (temp file + rename)."""
         path = Path(path).with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = dict(f1_weights=self.f1, f2_weights=self.f2, grid_xs=np.array(self.grid.xs),
-                      grid_ys=np.array(self.grid.ys), grid_loads_kg=np.array(self.grid.loads_kg))
+        arrays = dict(f1_weights=self.f1, f2_weights=self.f2,
+                      grid_loads_kg=np.array(self.grid.loads_kg))
         meta = dict(self.metadata)
         meta["dmp_config"] = self.config.to_dict()
-        meta["grid"] = dict(xs=list(self.grid.xs), ys=list(self.grid.ys),
-                            loads_kg=list(self.grid.loads_kg))
+        meta["grid"] = {}
+        for name, axis in zip(_GRID_AXES, self.grid.goal_axes):
+            arrays[f"grid_{name}s"] = np.array(axis)
+            meta["grid"][f"{name}s"] = list(axis)
+        meta["grid"]["loads_kg"] = list(self.grid.loads_kg)
         atomic_write(path, lambda f: np.savez(f, **arrays))
         atomic_write_text(path.with_suffix(".json"),
                           json.dumps(_finite_json(meta), indent=2, sort_keys=True,
@@ -99,12 +106,13 @@ def default_weights_path() -> Path:
 
 
 #: Metadata keys whose type is checked on load (JSON of any shape may arrive).
-_META_TYPES = {"seed": (int, type(None)), "command": (str, type(None)),
+_META_TYPES = {"seed": (int, type(None)), "command": (str, type(None)), "model": (dict, type(None)),
                "package_version": (str, type(None)), "protocol": (dict, type(None)),
                "dmp_config": (dict,), "grid": (dict,)}
-#: Arrays of a weights file: exactly these are opened, real floats only.
+#: Arrays of a weights file: exactly these are opened, real floats only (grid_zs: 3-D goals).
 _MEMBERS = {"f1_weights": "f", "f2_weights": "f", "grid_xs": "f", "grid_ys": "f",
-            "grid_loads_kg": "f"}
+            "grid_zs": "f", "grid_loads_kg": "f"}
+_GRID_AXES = ("x", "y", "z")
 #: A weights file is kilobytes; anything near this is not one of ours.
 _MAX_MEMBER_BYTES = 64 * 2**20
 
@@ -127,13 +135,20 @@ def _check_metadata(meta, meta_path) -> dict:
     return meta
 
 
-def load_weights(path: str | os.PathLike | None = None) -> TrainedWeights:
-    """Load and validate a weights file (default: the shipped ``models/weights/paper_grid``).
+def load_weights(path: str | os.PathLike | None = None, arm=None) -> TrainedWeights:
+    """Load and validate a weights file.
 
     ``path`` is taken as given and must name the ``.npz``; its metadata is the ``.json`` beside
-    it. Only the expected arrays are opened, each checked for dtype (real floats) and size
-    before it is read; the metadata's grid and configuration must agree with the arrays.
+    it. Default: ``arm``'s default weights (the sidecar's ``default_weights``), or the shipped
+    weights of the paper's arm. Only the expected arrays are opened, each checked for dtype
+    (real floats) and size before it is read; the metadata's grid and configuration must agree
+    with the arrays. With ``arm``, the weights must have been trained for it: same model
+    fingerprint (physics and grid), same number of joints.
     """
+    if path is None and arm is not None:
+        if arm.default_weights is None:
+            raise WeightsError(f"model {arm.name} ships no weights; pass --weights PATH or train")
+        path = arm.default_weights
     path = Path(path) if path is not None else default_weights_path()
     if path.suffix != ".npz":
         raise WeightsError(f"weights file {path} must be a .npz (its metadata is the .json "
@@ -153,27 +168,43 @@ def load_weights(path: str | os.PathLike | None = None) -> TrainedWeights:
         raise WeightsError(f"weights metadata {meta_path} cannot be read: {e.strerror}") from None
     meta = _check_metadata(meta, meta_path)
     try:
-        arrays = read_npz(path, _MEMBERS, max_member_bytes=_MAX_MEMBER_BYTES)
+        arrays = read_npz(path, _MEMBERS, max_member_bytes=_MAX_MEMBER_BYTES,
+                          optional=("grid_zs",))
     except NpzError as e:
         raise WeightsError(f"weights file {e}" if str(e).startswith(str(path)) else str(e)) from None
     try:
         config = DmpConfig.from_dict(meta["dmp_config"])
-        axes = [arrays[k] for k in ("grid_xs", "grid_ys", "grid_loads_kg")]
+        names = [n for n in _GRID_AXES if f"grid_{n}s" in arrays]
+        axes = [arrays[f"grid_{n}s"] for n in names] + [arrays["grid_loads_kg"]]
         if any(a.ndim != 1 for a in axes):
             raise ValueError("grid axes must be 1-D")
-        grid = NodeGrid(*(tuple(a.tolist()) for a in axes))
+        grid = NodeGrid(tuple(tuple(a.tolist()) for a in axes[:-1]), tuple(axes[-1].tolist()))
     except (TypeError, ValueError) as e:
         raise WeightsError(f"weights file {path}: bad configuration or grid: {e}") from None
     g = meta["grid"]
-    declared = [g.get(k) for k in ("xs", "ys", "loads_kg")]
-    if declared != [list(grid.xs), list(grid.ys), list(grid.loads_kg)]:
+    mine = {f"{n}s": list(a) for n, a in zip(names, grid.goal_axes)} | {"loads_kg": list(grid.loads_kg)}
+    if g != mine:
         raise WeightsError(f"weights file {path}: the metadata's grid {g} differs from the "
-                           f"arrays' grid {[list(grid.xs), list(grid.ys), list(grid.loads_kg)]}")
+                           f"arrays' grid {mine}")
     try:
-        return TrainedWeights(f1=arrays["f1_weights"], f2=arrays["f2_weights"], grid=grid,
-                              config=config, metadata=meta, path=path)
+        weights = TrainedWeights(f1=arrays["f1_weights"], f2=arrays["f2_weights"], grid=grid,
+                                 config=config, metadata=meta, path=path)
     except WeightsError as e:
         raise WeightsError(f"weights file {path}: {e}") from None
+    if arm is not None:
+        _check_model(meta, arm, path)
+    return weights
+
+
+def _check_model(meta: dict, arm, path) -> None:
+    model = meta.get("model")
+    if not isinstance(model, dict) or not isinstance(model.get("fingerprint"), str):
+        raise WeightsError(f"weights file {path} records no model; it cannot be checked "
+                           f"against {arm.name}")
+    if model["fingerprint"] != arm.fingerprint():
+        raise WeightsError(f"weights file {path} was trained for model {model.get('name')!r} "
+                           f"(fingerprint {model['fingerprint']}), not for {arm.name} "
+                           f"(fingerprint {arm.fingerprint()}): its physics or grid differ")
 
 
 def _no_constants(name):

@@ -53,5 +53,5 @@ def run_dmp(*, start, goal, weights=None, f2=None, t_end, time_step=None, config
 
 @pytest.fixture(scope="session")
 def arm():
-    from dmp_drake.arm import load_arm_model
-    return load_arm_model()
+    from dmp_drake.arm import load_model
+    return load_model("planar2")

@@ -55,7 +55,9 @@ def test_bad_input_is_one_clear_line(args, words):
 def test_weights_of_the_wrong_shape_or_corrupt_are_one_clear_line(tmp_path):
     from dmp_drake.mixing import PAPER_GRID
     from dmp_drake.weights import TrainedWeights
-    good = TrainedWeights(f1=np.zeros((2, 10)), f2=np.zeros((36, 2, 12)), grid=PAPER_GRID)
+    from dmp_drake.arm import load_model
+    good = TrainedWeights(f1=np.zeros((2, 10)), f2=np.zeros((36, 2, 12)), grid=PAPER_GRID,
+                          metadata=dict(model=load_model("planar2").record()))
     path = good.save(tmp_path / "w.npz")
     data = dict(np.load(path))
     data["f2_weights"] = np.zeros((36, 2, 7))
@@ -93,3 +95,23 @@ def test_bench_json_reports_both_ways_and_their_agreement():
         assert key in r
     assert r["max_abs_difference_m"] <= 0.25e-3 and r["workers"] == 1
     assert r["ratio"] == pytest.approx(r["engine_rollouts_per_s"] / r["naive_rollouts_per_s"])
+
+
+def test_train_with_cmaes_and_an_f1_from_a_demonstration(tmp_path):
+    from dmp_drake.arm import load_model
+    from dmp_drake.config import DmpConfig
+    from dmp_drake.demo import demo_from_weights, save_demo_csv
+    arm = load_model("planar2")
+    goal = arm.inverse_kinematics([0.4, 0.0])
+    w_true = np.random.default_rng(0).normal(0, 20, (2, 10))
+    t, y = demo_from_weights(w_true, DmpConfig(), arm.start_rad, goal, 3.0, 0.002)
+    save_demo_csv(tmp_path / "demo.csv", t, y, arm.joint_names)
+    out = tmp_path / "w"
+    p = run("train", "--optimizer", "cmaes", "--f1-from-demo", str(tmp_path / "demo.csv"),
+            "--f1-trials", "1", "--f1-updates", "1", "--f2-updates", "1", "--workers", "2",
+            "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    meta = json.loads((out / "fast-custom-cmaes_grid.json").read_text())
+    assert meta["protocol"]["optimizer"] == "cmaes" and meta["model"]["name"] == "planar2"
+    bad = run("train", "--f1-from-demo", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "x"))
+    assert bad.returncode == 2 and "does not exist" in bad.stderr and "Traceback" not in bad.stderr

@@ -57,7 +57,8 @@ def test_dask_runs_a_batch_bit_identically_to_the_process_pool_and_one_process()
     goals = np.column_stack([rng.uniform(0.25, 0.50, n), rng.uniform(-0.05, 0.05, n)])
     batch = mixture_batch(weights, goals, rng.uniform(0.3, 0.6, n))
     # banks of 10 arms: each worker builds its Diagrams in 1.7 s instead of 6.5 s for 50
-    settings = dict(config=weights.config, bank_size=10)
+    from dmp_drake.arm import load_model
+    settings = dict(arm=load_model("planar2"), config=weights.config, bank_size=10)
 
     executor, n_workers, close = executor_from_spec("local:2")
     try:

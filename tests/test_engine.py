@@ -4,19 +4,21 @@ continuous reference (the accuracy study that fixes the 5 ms step)."""
 import numpy as np
 import pytest
 
+from dmp_drake.arm import load_model
 from dmp_drake.config import DmpConfig
 from dmp_drake.diagram import build_diagram
 from dmp_drake.engine import Batch, ParallelEngine, RolloutEngine
 from dmp_drake.tasks import static_f2
 
 CFG = DmpConfig()
+ARM = load_model("planar2")
 GOALS = np.array([[0.25, -0.05], [0.5, 0.05], [0.37, 0.01]])
 LOADS = np.array([0.6, 0.3, 0.45])
 
 
 @pytest.fixture(scope="module")
 def engine():
-    return RolloutEngine(hold_s=1.0)
+    return RolloutEngine(arm=ARM, hold_s=1.0)
 
 
 def batch(arm, f1_scale=0.0):
@@ -28,7 +30,7 @@ def batch(arm, f1_scale=0.0):
 def test_bank_equals_single_rollouts(engine, arm):
     b = batch(arm, f1_scale=1.0)
     banked = engine.run(b)  # one bank of 50 arms (47 padding)
-    single = RolloutEngine(bank_size=1, hold_s=1.0)
+    single = RolloutEngine(arm=ARM, bank_size=1, hold_s=1.0)
     for i in range(len(b)):
         one = single.run(b.take([i]))
         np.testing.assert_allclose(banked.final_position_m[i], one.final_position_m[0], atol=1e-12)
@@ -39,7 +41,7 @@ def test_process_pool_equals_in_process(engine, arm):
     b = batch(arm)
     big = Batch(np.tile(b.goals_m, (40, 1)), np.tile(b.loads_kg, 40), np.tile(b.f1, (40, 1, 1)),
                 np.tile(b.f2, (40, 1, 1)))
-    with ParallelEngine(workers=2, hold_s=1.0) as pe:
+    with ParallelEngine(workers=2, arm=ARM, hold_s=1.0) as pe:
         par = pe.run(big)
     seq = engine.run(big)
     np.testing.assert_array_equal(par.final_position_m, seq.final_position_m)
@@ -61,7 +63,7 @@ def test_nan_weights_and_divergent_rollouts_are_contained(engine, arm):
 def test_zero_forcing_accuracy_is_first_order_in_step(arm):
     """Discrete engine vs continuous radau3 at 1e-8 (f1 = f2 = 0: the link still moves at T)."""
     goal, load = np.array([0.25, 0.05]), 0.6
-    ref = build_diagram(1, time_step=None)
+    ref = build_diagram(ARM, 1, time_step=None)
     ref.set_accuracy(1e-8)
     q = arm.inverse_kinematics(goal)
     zero = dict(goals_rad=q[None], loads_kg=[load], f1_weights=np.zeros((1, 2, CFG.n_f1)),
@@ -69,7 +71,7 @@ def test_zero_forcing_accuracy_is_first_order_in_step(arm):
     p_ref = arm.forward_kinematics(ref.run(**zero).drive[-1, 0])
     dev = []
     for h in (0.01, 0.005):
-        log = build_diagram(1, time_step=h).run(**zero)
+        log = build_diagram(ARM, 1, time_step=h).run(**zero)
         dev.append(np.linalg.norm(arm.forward_kinematics(log.drive[log.index_at(2.0), 0]) - p_ref))
     assert 1.7 < dev[0] / dev[1] < 2.3  # first order
     assert dev[1] < 0.35e-3
@@ -80,6 +82,6 @@ def test_any_executor_works(engine, arm):
     b = batch(arm)
     big = Batch(np.tile(b.goals_m, (20, 1)), np.tile(b.loads_kg, 20), np.tile(b.f1, (20, 1, 1)),
                 np.tile(b.f2, (20, 1, 1)))
-    with ThreadPoolExecutor(2) as pool, ParallelEngine(executor=pool, hold_s=1.0) as pe:
+    with ThreadPoolExecutor(2) as pool, ParallelEngine(executor=pool, arm=ARM, hold_s=1.0) as pe:
         out = pe.run(big)
     np.testing.assert_array_equal(out.final_position_m, engine.run(big).final_position_m)

@@ -132,7 +132,7 @@ def test_random_bytes_as_a_checkpoint_are_an_npz_error(raw, tmp_path):
        loads=st.lists(numbers, max_size=4), q=st.tuples(numbers, numbers, numbers))
 def test_node_grid_constructs_or_refuses_and_mixes_to_one(xs, ys, loads, q):
     try:
-        grid = NodeGrid(tuple(xs), tuple(ys), tuple(loads))
+        grid = NodeGrid.planar(tuple(xs), tuple(ys), tuple(loads))
     except ValueError:
         return
     try:

@@ -47,4 +47,4 @@ def test_outside_grid_is_refused_unless_extrapolating():
 
 def test_bad_grid_is_refused():
     with pytest.raises(ValueError, match="increasing"):
-        NodeGrid(xs=(0.3, 0.25), ys=(0, 1), loads_kg=(0.3, 0.6))
+        NodeGrid.planar(xs=(0.3, 0.25), ys=(0, 1), loads_kg=(0.3, 0.6))

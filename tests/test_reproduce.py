@@ -9,12 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dmp_drake.arm import load_model
 from dmp_drake.diagram import build_diagram
 from dmp_drake.engine import RolloutEngine
 from dmp_drake.evaluation import mixture_batch
 from dmp_drake.weights import default_weights_path, load_weights
 
 ROOT = Path(__file__).resolve().parents[1]
+ARM = load_model("planar2")
 SHIPPED = ROOT / "docs" / "results"
 
 
@@ -35,7 +37,7 @@ def test_short_evaluation_reproduces_shipped_rollouts(weights):
     pick = [rows[i] for i in np.random.default_rng(0).choice(len(rows), 6, replace=False)]
     goals = np.array([[float(r["goal_x_m"]), float(r["goal_y_m"])] for r in pick])
     loads = np.array([float(r["load_kg"]) for r in pick])
-    out = RolloutEngine(hold_s=1.0).run(mixture_batch(weights, goals, loads))
+    out = RolloutEngine(arm=ARM, hold_s=1.0).run(mixture_batch(weights, goals, loads))
     for i, r in enumerate(pick):
         assert out.error_m[i] == pytest.approx(float(r["error_m"]), abs=1e-9)
         assert out.hold_error_m[i] == pytest.approx(float(r["hold_error_m"]), abs=1e-9)
@@ -49,9 +51,9 @@ def test_engine_matches_fine_continuous_reference_on_trained_weights(weights, ar
     goals = np.array([[0.25, -0.05], [0.5, 0.05], [0.33, 0.02], [0.47, -0.04]])
     loads = np.array([0.6, 0.3, 0.41, 0.55])
     batch = mixture_batch(weights, goals, loads)
-    engine = RolloutEngine(hold_s=0.0)
+    engine = RolloutEngine(arm=ARM, hold_s=0.0)
     fast = engine.run(batch)
-    ref = build_diagram(1, time_step=None)
+    ref = build_diagram(ARM, 1, time_step=None)
     ref.set_accuracy(1e-7)
     for i in range(len(goals)):
         log = ref.run(goals_rad=arm.inverse_kinematics(goals[i])[None], loads_kg=loads[i:i + 1],
@@ -64,7 +66,7 @@ def test_engine_matches_fine_continuous_reference_on_trained_weights(weights, ar
 def test_reproduce_on_a_tiny_grid_writes_every_promised_file(tmp_path):
     out = tmp_path / "res"
     p = subprocess.run([sys.executable, "-m", "dmp_drake", "reproduce", "--out", str(out),
-                        "--step-mm", "50", "--loads", "0.3", "0.45", "--workers", "1"],
+                        "--step-mm", "50", "--loads", "0.3", "0.45", "--workers", "1", "--verify", "2"],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     for name in ("rollouts.csv", "summary.json", "report.md", "error_surfaces.png",
@@ -80,6 +82,11 @@ def test_reproduce_on_a_tiny_grid_writes_every_promised_file(tmp_path):
         assert {"max_error_m", "mean_error_m", "p95_error_m", "max_hold_error_m"} <= set(r)
         assert r["mean_error_m"] <= r["p95_error_m"] <= r["max_error_m"]
     assert "| 0.300 |" in p.stdout and "| 0.450 |" in p.stdout
+    assert s["model"] == "planar2" and s["goal_dims"] == 2
+    v = s["verified"]  # the worst rollouts on the exact reference (continuous RK5, 1e-10)
+    assert v["rollouts"] == 2 and v["max_engine_deviation_m"] <= 0.25e-3
+    assert abs(v["max_error_m"] - v["engine_max_error_m"]) <= 0.25e-3
+    assert "verified on the continuous reference" in p.stdout
 
 
 def test_random_goals_and_loads_inside_the_grid_meet_the_target(weights):
@@ -89,7 +96,7 @@ def test_random_goals_and_loads_inside_the_grid_meet_the_target(weights):
     g = weights.grid
     goals = np.column_stack([rng.uniform(g.xs[0], g.xs[-1], n), rng.uniform(g.ys[0], g.ys[-1], n)])
     loads = rng.uniform(g.loads_kg[0], g.loads_kg[-1], n)
-    out = RolloutEngine(hold_s=1.0).run(mixture_batch(weights, goals, loads))
+    out = RolloutEngine(arm=ARM, hold_s=1.0).run(mixture_batch(weights, goals, loads))
     assert out.ok.all()
     assert out.error_m.max() <= 2e-3
     assert out.hold_error_m.max() <= 2e-3

@@ -219,11 +219,11 @@ def test_staged_folder_replaces_only_its_own_sets(tmp_path):
 
 def test_reproduce_killed_midway_leaves_the_previous_complete_set(tmp_path):
     out = tmp_path / "res"
-    args = ["reproduce", "--out", str(out), "--step-mm", "50", "--loads", "0.3", "0.6",
-            "--workers", "1"]
+    args = ["reproduce", "--out", str(out), "--verify", "0", "--step-mm", "50", "--loads",
+            "0.3", "0.6", "--workers", "1"]
     assert cli(*args).returncode == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    run = start(*args[:-4], "--loads", "0.3", "0.45", "--workers", "1")
+    run = start(*args[:-5], "--loads", "0.3", "0.45", "--workers", "1")
     time.sleep(4)
     run.kill()
     run.wait()
@@ -265,7 +265,9 @@ def test_reproduce_checks_everything_before_the_first_rollout(tmp_path):
 def test_json_is_strict_for_a_diverged_rollout(tmp_path):
     from dmp_drake.mixing import PAPER_GRID
     from dmp_drake.weights import TrainedWeights
-    w = TrainedWeights(f1=np.full((2, 10), 1e9), f2=np.full((36, 2, 12), 1e12), grid=PAPER_GRID)
+    from dmp_drake.arm import load_model
+    w = TrainedWeights(f1=np.full((2, 10), 1e9), f2=np.full((36, 2, 12), 1e12), grid=PAPER_GRID,
+                       metadata=dict(model=load_model("planar2").record()))
     path = w.save(tmp_path / "wild.npz")
     p = cli("evaluate", "--goal", "0.4", "0.0", "--load", "0.4", "--weights", str(path), "--json")
     assert p.returncode == 0, p.stderr
@@ -304,11 +306,12 @@ def test_a_bug_shows_its_traceback_and_exit_1(monkeypatch, capsys):
 
 
 def test_meshcat_listens_on_loopback_only():
+    from dmp_drake.arm import load_model
     from dmp_drake.cli import _animate
     from dmp_drake.engine import Batch, RolloutEngine
     from dmp_drake.weights import load_weights
     w = load_weights()
-    engine = RolloutEngine(bank_size=1, config=w.config, hold_s=0.0)
+    engine = RolloutEngine(arm=load_model("planar2"), bank_size=1, config=w.config, hold_s=0.0)
     meshcat = _animate(engine, Batch(np.array([[0.4, 0.0]]), 0.4, w.f1,
                                      w.mixed_f2((0.4, 0.0), 0.4)), w.config)
     port = meshcat.port()

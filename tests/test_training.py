@@ -5,19 +5,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dmp_drake.arm import load_model
 from dmp_drake.engine import ParallelEngine
 from dmp_drake.mixing import NodeGrid
 from dmp_drake.errors import CheckpointError
 from dmp_drake.training import PROTOCOLS, Trainer, TrainingError, run_lockstep
 from dmp_drake.weights import load_weights
 
-TINY_GRID = NodeGrid(xs=(0.45, 0.5), ys=(0.0, 0.05), loads_kg=(0.3, 0.6))
+TINY_GRID = NodeGrid.planar(xs=(0.45, 0.5), ys=(0.0, 0.05), loads_kg=(0.3, 0.6))
+ARM = load_model("planar2")
 
 
 def test_short_training_lowers_node_error_tenfold(tmp_path):
     proto = replace(PROTOCOLS["fast"], f2_updates=30)
-    trainer = Trainer(proto, tmp_path, workers=1)
-    with ParallelEngine(workers=1) as engine:
+    trainer = Trainer(proto, tmp_path, arm=ARM, workers=1)
+    with ParallelEngine(workers=1, arm=ARM) as engine:
         jobs = trainer.f2_jobs(engine, np.zeros((2, 10)), nodes=np.array([[0.5, 0.05, 0.6]]))
         run_lockstep(jobs, engine, proto.f2_updates, desc="test")
     curve = np.array(jobs[0].curve)  # (updates + 1, 3): cost, error at T, hold error
@@ -29,11 +31,11 @@ def test_short_training_lowers_node_error_tenfold(tmp_path):
 def test_interrupted_and_resumed_training_equals_uninterrupted(tmp_path):
     proto = replace(PROTOCOLS["fast"], f2_updates=4, name="test")
     f1 = np.zeros((2, 10))
-    a = Trainer(proto, tmp_path / "a", grid=TINY_GRID, workers=2).train(only="f2", f1_init=f1)
-    b_trainer = Trainer(proto, tmp_path / "b", grid=TINY_GRID, workers=2)
+    a = Trainer(proto, tmp_path / "a", arm=ARM, grid=TINY_GRID, workers=2).train(only="f2", f1_init=f1)
+    b_trainer = Trainer(proto, tmp_path / "b", arm=ARM, grid=TINY_GRID, workers=2)
     assert b_trainer.train(only="f2", f1_init=f1, stop_after_updates=2) is None
     assert b_trainer.checkpoint_path.exists()
-    b = Trainer(proto, tmp_path / "b", grid=TINY_GRID, workers=2).train(
+    b = Trainer(proto, tmp_path / "b", arm=ARM, grid=TINY_GRID, workers=2).train(
         only="f2", f1_init=f1, resume=True)
     np.testing.assert_array_equal(a.f2, b.f2)
     assert not b_trainer.checkpoint_path.exists()  # removed once the weights are written
@@ -44,9 +46,9 @@ def test_interrupted_and_resumed_training_equals_uninterrupted(tmp_path):
 
 def test_resume_refuses_a_checkpoint_of_other_settings(tmp_path):
     proto = replace(PROTOCOLS["fast"], f2_updates=3, name="test")
-    t = Trainer(proto, tmp_path, grid=TINY_GRID, workers=1)
+    t = Trainer(proto, tmp_path, arm=ARM, grid=TINY_GRID, workers=1)
     t.train(only="f2", f1_init=np.zeros((2, 10)), stop_after_updates=1)
-    other = Trainer(proto, tmp_path, grid=TINY_GRID, workers=1, seed=7)
+    other = Trainer(proto, tmp_path, arm=ARM, grid=TINY_GRID, workers=1, seed=7)
     with pytest.raises(TrainingError, match="different settings"):
         other.train(only="f2", f1_init=np.zeros((2, 10)), resume=True)
     with pytest.raises(TrainingError, match="different settings.*f1_source"):
@@ -66,9 +68,9 @@ def test_training_refuses_the_package_folder_and_finished_weights(tmp_path):
     from dmp_drake.errors import OutputError
     proto = replace(PROTOCOLS["fast"], f2_updates=1, name="test")
     with pytest.raises(OutputError, match="models/ folder"):
-        Trainer(proto, models_dir() / "weights", grid=TINY_GRID, workers=1).train(
+        Trainer(proto, models_dir() / "weights", arm=ARM, grid=TINY_GRID, workers=1).train(
             only="f2", f1_init=np.zeros((2, 10)))
     (tmp_path / "test_grid.npz").write_bytes(b"finished weights")
     with pytest.raises(OutputError, match="--force"):
-        Trainer(proto, tmp_path, grid=TINY_GRID, workers=1).train(only="f2",
+        Trainer(proto, tmp_path, arm=ARM, grid=TINY_GRID, workers=1).train(only="f2",
                                                                    f1_init=np.zeros((2, 10)))

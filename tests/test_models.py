@@ -1,0 +1,190 @@
+"""Any compliant arm from its model file (issue 8): the shipped models against analytic oracles,
+a model written in a temporary folder, weights bound to their model, multilinear mixing."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmp_drake.arm import ModelError, load_model, models_dir
+from dmp_drake.diagram import build_diagram
+from dmp_drake.mixing import PAPER_GRID, NodeGrid
+from dmp_drake.weights import TrainedWeights, WeightsError, load_weights
+from oracles import articulated_fk, planar_fk, planar_gravity
+
+L1, L2 = 0.265, 0.275
+
+
+@pytest.fixture(scope="module")
+def heavy():
+    return load_model("planar2_heavy")
+
+
+@pytest.fixture(scope="module")
+def art3():
+    return load_model("articulated3")
+
+
+def test_heavy_arm_fk_and_gravity_with_segment_masses(heavy):
+    assert heavy.rotor_inertia == (0.0, 0.0)
+    rng = np.random.default_rng(1)
+    for theta in rng.uniform([-np.pi / 2, 0], [np.pi / 2, 3 * np.pi / 4], (20, 2)):
+        np.testing.assert_allclose(heavy.forward_kinematics(theta), planar_fk(theta, L1, L2),
+                                   atol=1e-14)
+        np.testing.assert_allclose(heavy.gravity_torque(theta, 0.45),
+                                   planar_gravity(theta, L1, L2, 0.45, (0.15, 0.15)),
+                                   rtol=1e-10, atol=1e-12)
+
+
+def test_articulated3_fk_ik_and_joint0_carries_no_gravity(art3):
+    assert art3.joint_names == ("joint0", "joint1", "joint2") and art3.goal_dims == 3
+    rng = np.random.default_rng(2)
+    for theta in rng.uniform([-1.0, -np.pi / 2, 0], [1.0, np.pi / 2, 2.3], (30, 3)):
+        np.testing.assert_allclose(art3.forward_kinematics(theta), articulated_fk(theta, L1, L2),
+                                   atol=1e-14)
+        # joint0 turns about the vertical: gravity never loads it, whatever the posture
+        g = art3.gravity_torque(theta, 0.6)
+        assert abs(g[0]) < 1e-12
+        np.testing.assert_allclose(g[1:], planar_gravity(theta[1:], L1, L2, 0.6), rtol=1e-10,
+                                   atol=1e-12)
+    for goal in art3.grid.nodes()[::7, :3]:
+        theta = art3.inverse_kinematics(goal)
+        np.testing.assert_allclose(articulated_fk(theta, L1, L2), goal, atol=1e-12)
+        assert np.all(theta >= np.array(art3.lower_rad)) and np.all(theta <= art3.upper_rad)
+
+
+def test_heavy_arm_settles_at_the_analytic_equilibrium(heavy):
+    """f2 off, 20 s hold: k (q - theta) = G(theta) including the link masses, within 0.2 mm."""
+    corners = [(0.25, -0.05), (0.50, 0.05), (0.37, 0.0)]
+    goals = np.array([g for g in corners for _ in (0.3, 0.6)])
+    loads = np.array([m for _ in corners for m in (0.3, 0.6)])
+    gear = np.array([heavy.inverse_kinematics(g) for g in goals])
+    rd = build_diagram(heavy, len(goals))
+    log = rd.run(goals_rad=gear, loads_kg=loads, f1_weights=np.zeros((len(goals), 2, 10)),
+                 f2_weights=np.zeros((len(goals), 2, 12)), duration_s=20.0)
+    ee = heavy.forward_kinematics(log.drive[-1])
+    for q, m, e in zip(gear, loads, ee):
+        th = heavy.static_drive_angles(q, m)
+        np.testing.assert_allclose(10 * (q - th), planar_gravity(th, L1, L2, m, (0.15, 0.15)),
+                                   atol=1e-10)
+        assert 1e3 * np.linalg.norm(e - planar_fk(th, L1, L2)) < 0.2
+
+
+def _write_arm(folder: Path, l1=0.30, l2=0.20, k=14.0):
+    sdf = (models_dir() / "arm.sdf").read_text()
+    sdf = sdf.replace("<pose>0.265 0 0 0 0 0</pose>", f"<pose>{l1} 0 0 0 0 0</pose>")
+    sdf = sdf.replace("<pose>0.540 0 0 0 0 0</pose>", f"<pose>{l1 + l2} 0 0 0 0 0</pose>")
+    sdf = sdf.replace("<spring_stiffness>10</spring_stiffness>", f"<spring_stiffness>{k}</spring_stiffness>")
+    (folder / "mine.sdf").write_text(sdf)
+    side = (models_dir() / "planar2.toml").read_text()
+    side = side.replace('model_file = "arm.sdf"', 'model_file = "mine.sdf"').replace(
+        'name = "planar2"', 'name = "mine"').replace('default_weights = "weights/paper_grid.npz"', "")
+    (folder / "mine.toml").write_text(side)
+    return folder / "mine.sdf"
+
+
+def test_a_users_model_file_is_parsed_simulated_and_sags_as_the_oracle_says(tmp_path):
+    arm = load_model(str(_write_arm(tmp_path)))
+    assert arm.name == "mine" and arm.stiffness == (14.0, 14.0)
+    np.testing.assert_allclose(arm.forward_kinematics([0.3, 0.7]), planar_fk([0.3, 0.7], 0.3, 0.2),
+                               atol=1e-14)
+    goal, load = (0.40, 0.0), 0.5
+    q = arm.inverse_kinematics(goal)
+    rd = build_diagram(arm, 1)
+    log = rd.run(goals_rad=q[None], loads_kg=[load], f1_weights=np.zeros((1, 2, 10)),
+                 f2_weights=np.zeros((1, 2, 12)), duration_s=20.0)
+    # the oracle: Newton on 14 (q - theta) = G(theta) with the analytic gravity
+    th = q.copy()
+    for _ in range(50):
+        r = 14 * (q - th) - planar_gravity(th, 0.3, 0.2, load)
+        jac = np.column_stack([(14 * (q - th - 1e-7 * e) - planar_gravity(th + 1e-7 * e, 0.3, 0.2, load)
+                                - r) / 1e-7 for e in np.eye(2)])
+        th = th - np.linalg.solve(jac, r)
+    sag_mm = 1e3 * np.linalg.norm(planar_fk(th, 0.3, 0.2) - goal)
+    assert sag_mm > 20  # a real sag, which f2 would have to remove
+    assert 1e3 * np.linalg.norm(arm.forward_kinematics(log.drive[-1, 0]) - planar_fk(th, 0.3, 0.2)) < 0.2
+    assert arm.fingerprint() != load_model("planar2").fingerprint()
+
+
+def test_bad_models_are_one_clear_error(tmp_path):
+    path = _write_arm(tmp_path)
+    side = (tmp_path / "mine.toml").read_text()
+    (tmp_path / "mine.toml").write_text(side.replace("start_rad = [-1.5707963267948966, 0.0]",
+                                                     "start_rad = [-1.0, 0.0]"))
+    with pytest.raises(ModelError, match="not a static equilibrium"):
+        load_model(str(path))
+    (tmp_path / "mine.toml").write_text(side.replace('task_axes = ["x", "y"]', 'task_axes = ["x"]'))
+    with pytest.raises(ModelError, match="redundant"):
+        load_model(str(path))
+    (tmp_path / "mine.toml").write_text("not = [toml")
+    with pytest.raises(ModelError, match="TOML"):
+        load_model(str(path))
+    with pytest.raises(ModelError, match="built-in name"):
+        load_model("no_such_model")
+
+
+def test_weights_of_another_model_are_refused(tmp_path, heavy):
+    with pytest.raises(WeightsError, match="trained for model 'planar2'"):
+        load_weights(models_dir() / "weights" / "paper_grid.npz", heavy)
+    w = load_weights(None, load_model("planar2"))  # its own weights load
+    assert w.metadata["model"]["fingerprint"] == load_model("planar2").fingerprint()
+    # a weights file whose JSON lost its model record cannot be checked
+    for suffix in (".npz", ".json"):
+        shutil.copy(w.path.with_suffix(suffix), tmp_path / f"w{suffix}")
+    meta = json.loads((tmp_path / "w.json").read_text())
+    del meta["model"]
+    (tmp_path / "w.json").write_text(json.dumps(meta))
+    with pytest.raises(WeightsError, match="records no model"):
+        load_weights(tmp_path / "w.npz", load_model("planar2"))
+
+
+def _trilinear(grid, x, y, m):
+    """The paper's trilinear mixture, written out in full (the d = 2 oracle)."""
+    b = np.zeros(grid.shape)
+    fr, ix = [], []
+    for v, a in zip((x, y, m), grid.axes):
+        a = np.asarray(a)
+        i = min(max(int(np.searchsorted(a, v, side="right")) - 1, 0), a.size - 2)
+        ix.append(i)
+        fr.append((v - a[i]) / (a[i + 1] - a[i]))
+    for cx in (0, 1):
+        for cy in (0, 1):
+            for cl in (0, 1):
+                w = ((fr[0] if cx else 1 - fr[0]) * (fr[1] if cy else 1 - fr[1])
+                     * (fr[2] if cl else 1 - fr[2]))
+                b[ix[0] + cx, ix[1] + cy, ix[2] + cl] += w
+    return b.ravel()
+
+
+def test_multilinear_coefficients_sum_to_one_exact_at_nodes_and_trilinear_for_d2(art3):
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        q = [rng.uniform(a[0], a[-1]) for a in PAPER_GRID.axes]
+        np.testing.assert_array_equal(PAPER_GRID.coefficients(q[:2], q[2]), _trilinear(PAPER_GRID, *q))
+    grid3 = art3.grid
+    assert grid3.n_nodes == 108
+    for k, node in enumerate(grid3.nodes()):
+        b = grid3.coefficients(node[:3], node[3])
+        assert b[k] == pytest.approx(1.0, abs=1e-12) and b.sum() == pytest.approx(1.0, abs=1e-12)
+    for _ in range(100):
+        q = np.array([rng.uniform(a[0], a[-1]) for a in grid3.axes])
+        b = grid3.coefficients(q[:3], q[3])
+        assert b.sum() == pytest.approx(1.0, abs=1e-12) and np.count_nonzero(b) <= 16
+        # multilinear interpolation reproduces any multilinear function of the query exactly
+        nodes = grid3.nodes()
+        f = lambda p: 1 + 2 * p[..., 0] - p[..., 1] * p[..., 2] + 3 * p[..., 0] * p[..., 3]  # noqa
+        assert b @ f(nodes) == pytest.approx(f(q), abs=1e-12)
+
+
+def test_weights_of_a_3d_grid_round_trip(tmp_path, art3):
+    rng = np.random.default_rng(0)
+    w = TrainedWeights(f1=rng.normal(size=(3, 10)), f2=rng.normal(size=(108, 3, 12)),
+                       grid=art3.grid, metadata=dict(model=art3.record()))
+    path = w.save(tmp_path / "w3.npz")
+    back = load_weights(path, art3)
+    assert back.grid == art3.grid and back.f2.shape == (108, 3, 12)
+    np.testing.assert_array_equal(back.f2, w.f2)
+    with pytest.raises(WeightsError):
+        load_weights(path, load_model("planar2"))
