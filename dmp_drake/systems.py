@@ -115,17 +115,34 @@ class CanonicalSystem(LeafSystem):
 class DmpSystem(LeafSystem):
     """Transformation system of eq. (5) for ``ndof`` DOFs with f1 of eq. (3) and f2 as input.
 
-    Input ports: ``phase`` (1), ``f2`` (ndof; zero when left unconnected).
+    Input ports: ``phase`` (1), ``f2`` (ndof; zero when left unconnected), ``goal`` (ndof,
+    joint space; the ``goal`` parameter when left unconnected).
     Output port: ``desired_state`` = [y, dy/dt] (2 ndof): the gear-side position and velocity.
-    State: [y, z], reset to [start, 0] by ``Simulator.Initialize()``.
+    State: [y, z] (plus the filtered goal g_f when ``goal_time_constant_s`` is given), reset to
+    [start, 0] (and g_f = the goal at t = 0) by ``Simulator.Initialize()``.
     Context parameters (set per rollout, no rebuild): ``goal``, ``start``, ``f1_weights``
     (ndof x N, row-major), ``f1_centers``, ``f1_widths``.
+
+    **Goal changes** (the ``goal`` input port). The formulation stays eq. (5) with the
+    *current* goal g(t) in both places it appears: the spring term alpha_z beta_z (g - y) and
+    f1's amplitude scaling (g - y0) of eq. (3), y0 being the start parameter (Ijspeert et al.
+    2013, Neural Computation 25(2), sec. 2.1, where the (g - y0) scaling is what makes a DMP
+    generalise to new goals). So after a switch f1 is rescaled to the new amplitude at once;
+    since f1 fades with x (x(1 s) = 0.1 for the defaults) a late switch changes it little.
+    An abrupt switch of g makes dz/dt jump by alpha_z beta_z (g_new - g_old) / tau; with
+    ``goal_time_constant_s = T_g`` the DMP follows a first-order filtered goal instead,
+    T_g dg_f/dt = g - g_f (the goal filter of Ijspeert et al. 2013, tau dg_f/dt =
+    alpha_g (g - g_f), with T_g = tau / alpha_g), used in both places. g_f starts at the goal
+    of t = 0, so a constant goal is never filtered (g_f = g exactly); discrete mode updates it
+    exactly, g_f <- g + (g_f - g) exp(-h / T_g), with g_f held over each step. ``None`` (the
+    default) declares no filter state: the DMP is then exactly today's.
 
     A bank of K 2-DOF DMPs is one 2K-DOF DmpSystem: rows 2i, 2i+1 belong to DMP i.
     """
 
     def __init__(self, *, start, goal, tau: float, alpha_z: float, beta_z: float,
-                 centers, widths, weights=None, time_step: float | None = None):
+                 centers, widths, weights=None, time_step: float | None = None,
+                 goal_time_constant_s: float | None = None):
         super().__init__()
         start = np.asarray(start, dtype=float).ravel()
         goal = np.asarray(goal, dtype=float).ravel()
@@ -142,6 +159,11 @@ class DmpSystem(LeafSystem):
         self.tau, self.alpha_z, self.beta_z = float(tau), float(alpha_z), float(beta_z)
         self.time_step = time_step
         self._f1_features = eq.f1_features if time_step is None else _FeatureMemo(eq.f1_features)
+        if goal_time_constant_s is not None and not goal_time_constant_s > 0:
+            raise ValueError(f"goal_time_constant_s must be > 0 or None, got "
+                             f"{goal_time_constant_s}")
+        self.goal_time_constant_s = goal_time_constant_s
+        self._goal_memo = [None, None]  # last goal seen on the port and its derived values
 
         self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
         self.start_parameter = self.DeclareNumericParameter(BasicVector(start))
@@ -151,18 +173,22 @@ class DmpSystem(LeafSystem):
 
         self.phase_input = self.DeclareVectorInputPort("phase", 1)
         self.f2_input = self.DeclareVectorInputPort("f2", n)
+        self.goal_input = self.DeclareVectorInputPort("goal", n)
         # Everything derived from the parameters alone, recomputed only when they change.
         self._derived = self.DeclareCacheEntry(
             "f1 weights scaled by (g - y0), basis, alpha_z beta_z g",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_derived),
             prerequisites_of_calc={self.all_parameters_ticket()})
+        n_state = 2 * n if goal_time_constant_s is None else 3 * n
         if time_step is None:
-            self.DeclareContinuousState(2 * n)
+            self.DeclareContinuousState(n_state)
             ticket = self.xc_ticket()
         else:
             self._step = eq.DiscreteDmpStep.make(h=time_step, tau=tau, alpha_z=alpha_z,
                                                  beta_z=beta_z)
-            self.DeclareDiscreteState(2 * n)
+            if goal_time_constant_s is not None:
+                self._goal_decay = float(np.exp(-time_step / goal_time_constant_s))
+            self.DeclareDiscreteState(n_state)
             self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._discrete_update)
             ticket = self.xd_ticket()
         self.DeclareInitializationUnrestrictedUpdateEvent(self._reset)
@@ -196,9 +222,40 @@ class DmpSystem(LeafSystem):
                          p(self.widths_parameter).get_value().copy(),
                          self.alpha_z * self.beta_z * goal))
 
+    def _goal_now(self, context):
+        """The goal the DMP uses now and its derived values (scaled f1 weights, a_z b_z g):
+        the parameter, or the port, or the filtered goal g_f held in the state."""
+        derived = self._derived.Eval(context)
+        if self.goal_time_constant_s is not None:
+            goal = self._state_vector(context)[2 * self.ndof:]
+        elif self.goal_input.HasValue(context):
+            goal = self.goal_input.Eval(context)
+        else:
+            return derived
+        memo_goal, memo = self._goal_memo
+        if memo is not None and memo[4] is derived and np.array_equal(memo_goal, goal):
+            return memo
+        p = context.get_numeric_parameter
+        w = p(self.weights_parameter).get_value().reshape(self.ndof, self.n_basis)
+        scaled = w * (goal - p(self.start_parameter).get_value())[:, None]
+        memo = (scaled, derived[1], derived[2], self.alpha_z * self.beta_z * goal, derived)
+        self._goal_memo = [np.array(goal, copy=True), memo]
+        return memo
+
+    def _goal_target(self, context) -> np.ndarray:
+        """The unfiltered goal: the port when connected, else the parameter."""
+        if self.goal_input.HasValue(context):
+            return self.goal_input.Eval(context)
+        return context.get_numeric_parameter(self.goal_parameter).get_value()
+
+    def _state_vector(self, context) -> np.ndarray:
+        if self.time_step is None:
+            return context.get_continuous_state_vector().CopyToVector()
+        return context.get_discrete_state(0).get_value()
+
     def _forcing(self, context) -> np.ndarray:
         """f1 + f2 at the current phase (eq. 5); f1 = (w . g(x)) (g - y0), eq. (3)."""
-        scaled, centers, widths, _ = self._derived.Eval(context)
+        scaled, centers, widths = self._goal_now(context)[:3]
         forcing = scaled @ self._f1_features(self.phase_input.Eval(context)[0], centers, widths)
         if self.f2_input.HasValue(context):
             forcing = forcing + self.f2_input.Eval(context)
@@ -207,6 +264,8 @@ class DmpSystem(LeafSystem):
     def _reset(self, context, state):
         start = context.get_numeric_parameter(self.start_parameter).get_value()
         value = np.concatenate([start, np.zeros(self.ndof)])
+        if self.goal_time_constant_s is not None:
+            value = np.concatenate([value, self._goal_target(context)])
         if self.time_step is None:
             state.get_mutable_continuous_state().get_mutable_vector().SetFromVector(value)
         else:
@@ -214,37 +273,54 @@ class DmpSystem(LeafSystem):
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         s = context.get_continuous_state_vector().CopyToVector()
-        y, z = s[:self.ndof], s[self.ndof:]
-        goal = context.get_numeric_parameter(self.goal_parameter).get_value()
+        n = self.ndof
+        y, z = s[:n], s[n:2 * n]
+        if self.goal_time_constant_s is None and not self.goal_input.HasValue(context):
+            goal = context.get_numeric_parameter(self.goal_parameter).get_value()
+        else:
+            goal = self._goal_now(context)[3] / (self.alpha_z * self.beta_z)
         dy, dz = eq.dmp_derivatives(y, z, goal, self._forcing(context), tau=self.tau,
                                     alpha_z=self.alpha_z, beta_z=self.beta_z)
-        derivatives.get_mutable_vector().SetFromVector(np.concatenate([dy, dz]))
+        parts = [dy, dz]
+        if self.goal_time_constant_s is not None:
+            parts.append((self._goal_target(context) - s[2 * n:]) / self.goal_time_constant_s)
+        derivatives.get_mutable_vector().SetFromVector(np.concatenate(parts))
 
     def _discrete_update(self, context, discrete_state):
         s = context.get_discrete_state(0).get_value()
-        y, z = s[:self.ndof], s[self.ndof:]
-        u = self._derived.Eval(context)[3] + self._forcing(context)
+        n = self.ndof
+        y, z = s[:n], s[n:2 * n]
+        u = self._goal_now(context)[3] + self._forcing(context)
         y1, z1 = self._step(y, z, u)
-        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([y1, z1]))
+        if self.goal_time_constant_s is None:
+            discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([y1, z1]))
+        else:
+            target = self._goal_target(context)
+            g1 = target + (s[2 * n:] - target) * self._goal_decay
+            discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([y1, z1, g1]))
 
     def _calc_desired_state(self, context, output):
-        if self.time_step is None:
-            s = context.get_continuous_state_vector().CopyToVector()
-        else:
-            s = context.get_discrete_state(0).get_value()
+        s = self._state_vector(context)
         n = self.ndof
-        output.SetFromVector(np.concatenate([s[:n], s[n:] / self.tau]))
+        output.SetFromVector(np.concatenate([s[:n], s[n:2 * n] / self.tau]))
 
 
 class Mixer(LeafSystem):
     """Mixture of K trained f2 functions, eqs. (6)-(8): output ``f2`` = sum_k b_k f2_k(x).
 
-    Input port ``phase``; output port ``f2`` (ndof). Context parameters: ``node_weights``
-    (K x ndof x M, row-major), ``coefficients`` b (K), ``f2_centers``, ``f2_widths``. All nodes
-    share one basis, so the mixture equals a single f2 whose weights are sum_k b_k W_k.
+    Input ports ``phase`` and ``coefficients`` (``groups`` x K; the ``coefficients`` parameter
+    when left unconnected); output port ``f2`` (ndof). Context parameters: ``node_weights``
+    (K x ndof x M, row-major), ``coefficients`` b (groups x K), ``f2_centers``, ``f2_widths``.
+    All nodes share one basis, so the mixture equals a single f2 whose weights are
+    sum_k b_k W_k.
+
+    ``groups = G`` splits the ndof DOFs into G consecutive blocks (the arms of a bank: rows
+    n i ... n i + n - 1 are arm i), each mixed with its own row of coefficients, so one Mixer
+    serves a bank whose arms have different goals and loads. With G = 1 and the port
+    unconnected the Mixer is exactly the one-coefficient-vector Mixer it always was.
     """
 
-    def __init__(self, *, node_weights, centers, widths, coefficients=None):
+    def __init__(self, *, node_weights, centers, widths, coefficients=None, groups: int = 1):
         super().__init__()
         # the Mixer has no time step of its own: memoise, bounded, whatever feeds its phase
         self._f2_features = _FeatureMemo(eq.f2_features)
@@ -260,27 +336,41 @@ class Mixer(LeafSystem):
             raise ValueError(f"f2 weights have {m} columns but the basis has {centers.size}")
         if not np.all(np.isfinite(w)):
             raise ValueError("f2 weights contain NaN or infinity")
+        if isinstance(groups, bool) or int(groups) != groups or groups < 1 or \
+                self.ndof % int(groups):
+            raise ValueError(f"groups must be a positive divisor of ndof = {self.ndof}, "
+                             f"got {groups}")
+        self.groups = int(groups)
         self.n_basis = m
-        b = np.full(self.n_nodes, 1.0 / self.n_nodes) if coefficients is None else coefficients
+        if coefficients is None:
+            coefficients = np.full(self.groups * self.n_nodes, 1.0 / self.n_nodes)
         self.weights_parameter = self.DeclareNumericParameter(BasicVector(w.ravel()))
         self.coefficients_parameter = self.DeclareNumericParameter(
-            BasicVector(self._check_coefficients(b)))
+            BasicVector(self._check_coefficients(coefficients)))
         self.centers_parameter = self.DeclareNumericParameter(BasicVector(centers))
         self.widths_parameter = self.DeclareNumericParameter(BasicVector(widths))
         self.phase_input = self.DeclareVectorInputPort("phase", 1)
+        self.coefficients_input = self.DeclareVectorInputPort("coefficients",
+                                                              self.groups * self.n_nodes)
         self._mixed = self.DeclareCacheEntry(
             "mixed f2 weights sum_k b_k W_k and the basis",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_mixed),
             prerequisites_of_calc={self.all_parameters_ticket()})
+        self._nodes = self.DeclareCacheEntry(
+            "node weights (K ndof, M) and a memo of each node's f2 by phase",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_nodes),
+            prerequisites_of_calc={self.all_parameters_ticket()})
         self.f2_output = self.DeclareVectorOutputPort(
             "f2", self.ndof, self._calc_f2,
-            prerequisites_of_calc={self.phase_input.ticket(), self.all_parameters_ticket()})
+            prerequisites_of_calc={self.phase_input.ticket(), self.coefficients_input.ticket(),
+                                   self.all_parameters_ticket()})
 
     def _check_coefficients(self, b) -> np.ndarray:
         b = np.asarray(b, dtype=float).ravel()
-        if b.shape != (self.n_nodes,) or not np.all(np.isfinite(b)):
-            raise ValueError(f"mixing coefficients must be {self.n_nodes} finite numbers, "
-                             f"got shape {b.shape}")
+        if b.shape != (self.groups * self.n_nodes,) or not np.all(np.isfinite(b)):
+            raise ValueError(f"mixing coefficients must be {self.groups * self.n_nodes} finite "
+                             f"numbers ({self.groups} group(s) x {self.n_nodes} nodes), got "
+                             f"shape {b.shape}")
         return b
 
     def set_coefficients(self, context, b):
@@ -295,17 +385,525 @@ class Mixer(LeafSystem):
         context.get_mutable_numeric_parameter(self.weights_parameter).SetFromVector(w)
 
     def mixed_weights(self, context) -> np.ndarray:
-        """sum_k b_k W_k, shape (ndof, M)."""
+        """sum_k b_k W_k per group, shape (ndof, M), from the parameter coefficients."""
         p = context.get_numeric_parameter
         w = p(self.weights_parameter).get_value().reshape(self.n_nodes, self.ndof, self.n_basis)
-        return np.tensordot(p(self.coefficients_parameter).get_value(), w, axes=1)
+        b = p(self.coefficients_parameter).get_value()
+        if self.groups == 1:
+            return np.tensordot(b, w, axes=1)
+        r = self.ndof // self.groups
+        w = w.reshape(self.n_nodes, self.groups, r, self.n_basis)
+        return np.einsum("gk,kgrm->grm", b.reshape(self.groups, self.n_nodes), w).reshape(
+            self.ndof, self.n_basis)
 
     def _calc_mixed(self, context, value) -> None:
         p = context.get_numeric_parameter
         value.set_value((self.mixed_weights(context), p(self.centers_parameter).get_value().copy(),
                          p(self.widths_parameter).get_value().copy()))
 
+    def _calc_nodes(self, context, value) -> None:
+        p = context.get_numeric_parameter
+        value.set_value((p(self.weights_parameter).get_value().reshape(
+            self.n_nodes * self.ndof, self.n_basis).copy(),
+            p(self.centers_parameter).get_value().copy(),
+            p(self.widths_parameter).get_value().copy(), {}))
+
     def _calc_f2(self, context, output):
-        w, centers, widths = self._mixed.Eval(context)
-        output.SetFromVector(w @ self._f2_features(self.phase_input.Eval(context)[0], centers,
-                                                   widths))
+        x = self.phase_input.Eval(context)[0]
+        if self.groups == 1 and not self.coefficients_input.HasValue(context):
+            w, centers, widths = self._mixed.Eval(context)
+            output.SetFromVector(w @ self._f2_features(x, centers, widths))
+            return
+        # b changes while the arm moves: mix the nodes' f2 values, not their weights
+        # (sum_k b_k (W_k g(x)) = (sum_k b_k W_k) g(x)); each node's f2 at a phase is memoised.
+        w, centers, widths, memo = self._nodes.Eval(context)
+        per_node = memo.get(x)
+        if per_node is None:
+            if len(memo) > 8192:
+                memo.clear()
+            r = self.ndof // self.groups
+            per_node = memo[x] = (w @ self._f2_features(x, centers, widths)).reshape(
+                self.n_nodes, self.groups, r)
+        if self.coefficients_input.HasValue(context):
+            b = self.coefficients_input.Eval(context)
+        else:
+            b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
+        f2 = np.einsum("gk,kgr->gr", b.reshape(self.groups, self.n_nodes), per_node)
+        output.SetFromVector(f2.ravel())
+
+
+# -- online: goal and load as signals (issue 9) ---------------------------------------------------
+def _memo_by_value(memo: list, key: np.ndarray, compute):
+    """``compute()`` unless ``key`` equals the last key (inputs change rarely: skip the work)."""
+    if memo[0] is not None and np.array_equal(memo[0], key):
+        return memo[1]
+    value = compute()
+    memo[0], memo[1] = np.array(key, copy=True), value
+    return value
+
+
+class GoalSchedule(LeafSystem):
+    """Task-space goals of a bank of ``n_arms`` arms that may switch once: output ``goal_m``.
+
+    Context parameters: ``goal_m`` (n_arms d, before the switch), ``switch_goal_m`` (n_arms d)
+    and ``switch_at_s`` (n_arms; +inf: never). Output at time t: arm i's ``switch_goal_m`` once
+    t >= its ``switch_at_s``, its ``goal_m`` before.
+    """
+
+    def __init__(self, *, goal_dims: int, n_arms: int = 1, goal_m=None):
+        super().__init__()
+        self.goal_dims, self.n_arms = int(goal_dims), int(n_arms)
+        size = self.goal_dims * self.n_arms
+        goal = np.zeros(size) if goal_m is None else np.asarray(goal_m, dtype=float).ravel()
+        if goal.shape != (size,):
+            raise ValueError(f"goal_m must have {size} numbers, got {goal.size}")
+        self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
+        self.switch_goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
+        self.switch_at_parameter = self.DeclareNumericParameter(
+            BasicVector(np.full(self.n_arms, np.inf)))
+        self.goal_output = self.DeclareVectorOutputPort(
+            "goal_m", size, self._calc_goal,
+            prerequisites_of_calc={self.time_ticket(), self.all_parameters_ticket()})
+
+    def set_goals(self, context, goal_m, switch_goal_m=None, switch_at_s=None) -> None:
+        p = context.get_mutable_numeric_parameter
+        goal = np.asarray(goal_m, dtype=float).ravel()
+        p(self.goal_parameter).SetFromVector(goal)
+        p(self.switch_goal_parameter).SetFromVector(
+            goal if switch_goal_m is None else np.asarray(switch_goal_m, dtype=float).ravel())
+        at = np.full(self.n_arms, np.inf) if switch_at_s is None else np.broadcast_to(
+            np.asarray(switch_at_s, dtype=float), (self.n_arms,))
+        p(self.switch_at_parameter).SetFromVector(np.where(np.isfinite(at), at, np.inf))
+
+    def _calc_goal(self, context, output):
+        p = context.get_numeric_parameter
+        d = self.goal_dims
+        switched = np.repeat(context.get_time() >= p(self.switch_at_parameter).get_value() - 1e-12,
+                             d)
+        output.SetFromVector(np.where(switched, p(self.switch_goal_parameter).get_value(),
+                                      p(self.goal_parameter).get_value()))
+
+
+class GoalIK(LeafSystem):
+    """Task-space goal -> joint-space DMP goal, by the arm's inverse kinematics.
+
+    Input port ``goal_m`` (n_arms d; the ``goal_m`` parameter when unconnected); output port
+    ``goal_rad`` (n_arms n) = ``arm.inverse_kinematics`` per arm. A goal that is unreachable or
+    needs a joint past its limit raises the arm's ``UnreachableGoalError``: for the default goal
+    at construction, for a new input value when the output is evaluated (Drake hands the
+    exception through ``Simulator.AdvanceTo``). IK runs only when the goal changes.
+    """
+
+    def __init__(self, arm, *, n_arms: int = 1, goal_m=None):
+        super().__init__()
+        self.arm, self.n_arms = arm, int(n_arms)
+        d, n = arm.goal_dims, arm.n_joints
+        if goal_m is None:
+            goal_m = np.tile(arm.forward_kinematics(arm.start_rad), self.n_arms)
+        goal = np.asarray(goal_m, dtype=float).ravel()
+        if goal.shape != (d * self.n_arms,):
+            raise ValueError(f"goal_m must have {d * self.n_arms} numbers, got {goal.size}")
+        self._solve(goal)  # refuse an unreachable default at construction
+        self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
+        self.goal_input = self.DeclareVectorInputPort("goal_m", d * self.n_arms)
+        self._memo = [None, None]
+        self.goal_output = self.DeclareVectorOutputPort(
+            "goal_rad", n * self.n_arms, self._calc_goal_rad,
+            prerequisites_of_calc={self.goal_input.ticket(), self.all_parameters_ticket()})
+
+    def _solve(self, goal: np.ndarray) -> np.ndarray:
+        d = self.arm.goal_dims
+        return np.concatenate([self.arm.inverse_kinematics(goal[d * i:d * (i + 1)])
+                               for i in range(self.n_arms)])
+
+    def _calc_goal_rad(self, context, output):
+        if self.goal_input.HasValue(context):
+            goal = self.goal_input.Eval(context)
+        else:
+            goal = context.get_numeric_parameter(self.goal_parameter).get_value()
+        output.SetFromVector(_memo_by_value(self._memo, goal, lambda: self._solve(goal)))
+
+
+class MixingCoefficients(LeafSystem):
+    """(task-space goal, load) -> the multilinear mixing coefficients b of eq. (8), per arm.
+
+    Input ports ``goal_m`` (n_arms d) and ``load_kg`` (n_arms), each the parameter of the same
+    name when unconnected; output port ``coefficients`` (n_arms K, arm-major), for a Mixer
+    with ``groups = n_arms``. b is multilinear in (goal, load), so it is the load's hat
+    functions times the goal-only coefficients at each load node:
+    b(g, m) = sum_j hat_j(m) b(g, m_j), with b(g, m_j) from ``NodeGrid.coefficients`` (the one
+    implementation of eq. 8), computed when the goal changes; only the cheap hat functions
+    follow a load that changes every step (an estimate). ``clamp_load`` (default) holds the load
+    inside the trained range -- an early estimate may wander out of it -- and equals
+    ``NodeGrid.coefficients`` for every load inside. Goals outside the grid raise
+    ``OutsideGridError`` unless ``extrapolate``.
+    """
+
+    def __init__(self, grid, *, n_arms: int = 1, goal_m=None, load_kg=None,
+                 extrapolate: bool = False, clamp_load: bool = True):
+        super().__init__()
+        self.grid, self.n_arms = grid, int(n_arms)
+        self.extrapolate, self.clamp_load = bool(extrapolate), bool(clamp_load)
+        d = grid.goal_dims
+        loads = np.asarray(grid.loads_kg)
+        if goal_m is None:
+            goal_m = np.tile([a[0] for a in grid.goal_axes], self.n_arms)
+        load_kg = np.full(self.n_arms, 0.5 * (loads[0] + loads[-1])) if load_kg is None \
+            else np.broadcast_to(np.asarray(load_kg, dtype=float), (self.n_arms,))
+        self._loads = loads
+        self._goal_memo = [None, None]
+        goal = np.asarray(goal_m, dtype=float).ravel()
+        self._goal_part(goal)  # refuse a default goal outside the grid at construction
+        self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
+        self.load_parameter = self.DeclareNumericParameter(BasicVector(np.array(load_kg)))
+        self.goal_input = self.DeclareVectorInputPort("goal_m", d * self.n_arms)
+        self.load_input = self.DeclareVectorInputPort("load_kg", self.n_arms)
+        self.coefficients_output = self.DeclareVectorOutputPort(
+            "coefficients", self.n_arms * grid.n_nodes, self._calc_coefficients,
+            prerequisites_of_calc={self.goal_input.ticket(), self.load_input.ticket(),
+                                   self.all_parameters_ticket()})
+
+    def _goal_part(self, goal: np.ndarray) -> np.ndarray:
+        """(n_arms, L, K): b(goal_i, m_j) for every load node m_j."""
+        def compute():
+            d = self.grid.goal_dims
+            if goal.size != d * self.n_arms:
+                raise ValueError(f"goal_m must have {d * self.n_arms} numbers, got {goal.size}")
+            return np.array([[self.grid.coefficients(goal[d * i:d * (i + 1)], m,
+                                                     extrapolate=self.extrapolate)
+                              for m in self._loads] for i in range(self.n_arms)])
+        return _memo_by_value(self._goal_memo, goal, compute)
+
+    def load_hats(self, load_kg) -> np.ndarray:
+        """(n_arms, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)."""
+        a = self._loads
+        m = np.asarray(load_kg, dtype=float)
+        if self.clamp_load:
+            m = np.clip(m, a[0], a[-1])
+        i = np.clip(np.searchsorted(a, m, side="right") - 1, 0, a.size - 2)
+        f = (m - a[i]) / (a[i + 1] - a[i])
+        hats = np.zeros((m.size, a.size))
+        rows = np.arange(m.size)
+        hats[rows, i] = 1.0 - f
+        hats[rows, i + 1] += f
+        return hats
+
+    def _calc_coefficients(self, context, output):
+        p = context.get_numeric_parameter
+        goal = self.goal_input.Eval(context) if self.goal_input.HasValue(context) \
+            else p(self.goal_parameter).get_value()
+        load = self.load_input.Eval(context) if self.load_input.HasValue(context) \
+            else p(self.load_parameter).get_value()
+        if not np.all(np.isfinite(load)):
+            raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
+        b = np.einsum("al,alk->ak", self.load_hats(load), self._goal_part(goal))
+        output.SetFromVector(b.ravel())
+
+
+class EncoderNoise(LeafSystem):
+    """A drive-side encoder: [theta, dtheta/dt] -> the measured [theta + n, dtheta/dt + dn/dt].
+
+    Input ``state`` (2 N), output ``measured_state`` (2 N). The angle noise n is white,
+    Gaussian with standard deviation ``noise_rad`` (a parameter), drawn anew every
+    ``period_s`` (n_j on tick j = floor(t / period_s)); the velocity is what differencing that
+    encoder gives, dtheta/dt + (n_j - n_{j-1}) / period_s. Each of the ``n_arms`` arms has its
+    own seed (parameter ``seeds``): its noise is the stream ``numpy.random.default_rng(seed)``,
+    the same whatever bank it runs in and whatever the simulation step.
+    """
+
+    def __init__(self, *, n_joints: int, n_arms: int = 1, period_s: float,
+                 noise_rad: float = 0.0):
+        super().__init__()
+        self.n_joints, self.n_arms, self.period_s = int(n_joints), int(n_arms), float(period_s)
+        size = 2 * self.n_joints * self.n_arms
+        self.noise_parameter = self.DeclareNumericParameter(BasicVector([float(noise_rad)]))
+        self.seeds_parameter = self.DeclareNumericParameter(
+            BasicVector(np.arange(self.n_arms, dtype=float)))
+        self.state_input = self.DeclareVectorInputPort("state", size)
+        self._table = self.DeclareCacheEntry(
+            "the arms' noise streams and the part of them drawn so far",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_streams),
+            prerequisites_of_calc={self.all_parameters_ticket()})
+        self.measured_output = self.DeclareVectorOutputPort(
+            "measured_state", size, self._calc_measured,
+            prerequisites_of_calc={self.time_ticket(), self.state_input.ticket(),
+                                   self.all_parameters_ticket()})
+
+    def set_noise(self, context, noise_rad: float, seeds) -> None:
+        if not (np.isfinite(noise_rad) and noise_rad >= 0):
+            raise ValueError(f"encoder noise must be a finite number >= 0, got {noise_rad}")
+        context.get_mutable_numeric_parameter(self.noise_parameter).SetFromVector([noise_rad])
+        context.get_mutable_numeric_parameter(self.seeds_parameter).SetFromVector(
+            np.broadcast_to(np.asarray(seeds, dtype=float), (self.n_arms,)))
+
+    def _calc_streams(self, context, value) -> None:
+        seeds = context.get_numeric_parameter(self.seeds_parameter).get_value()
+        value.set_value({"rngs": [np.random.default_rng(int(s)) for s in seeds],
+                         "table": np.zeros((0, self.n_joints * self.n_arms))})
+
+    def _noise(self, context, tick: int) -> np.ndarray:
+        """Unit-variance noise of every joint on ``tick`` (drawn in order, in chunks)."""
+        streams = self._table.Eval(context)
+        table = streams["table"]
+        if tick >= len(table):
+            chunk = max(256, tick + 1 - len(table))
+            new = np.concatenate([g.normal(0.0, 1.0, (chunk, self.n_joints))
+                                  for g in streams["rngs"]], axis=1)
+            table = streams["table"] = np.concatenate([table, new])
+        return table[tick]
+
+    def _calc_measured(self, context, output):
+        x = self.state_input.Eval(context)
+        sigma = context.get_numeric_parameter(self.noise_parameter).get_value()[0]
+        j = int(np.floor(context.get_time() / self.period_s + 1e-9))
+        n = sigma * self._noise(context, j)
+        dn = sigma * (self._noise(context, j) - self._noise(context, j - 1)) / self.period_s \
+            if j > 0 else np.zeros_like(n)
+        output.SetFromVector(x + np.concatenate([n, dn]))
+
+
+class LoadEstimator(LeafSystem):
+    r"""Estimate of the unknown point load m (kg) from the series springs, per arm of a bank.
+
+    Inputs ``gear_state`` = [q, dq/dt] (the DMP's ``desired_state``) and ``drive_state`` =
+    [theta, dtheta/dt] (the plant's state or a measured one, see :class:`EncoderNoise`), both
+    arm-major with n joints per arm (``drive_index`` maps them from a plant's state order).
+    Outputs ``load_kg`` (n_arms) and ``variance_kg2`` (n_arms).
+
+    **Model.** The drive side obeys M(theta) dtheta/dt' + C(theta, dtheta) dtheta - tau_g(theta)
+    = tau_s with the spring-damper torque tau_s = k (q - theta) + c (dq/dt - dtheta/dt). The
+    point load enters linearly: M = M0 + m M1, C v = c0 + m c1, tau_g = g0 + m g1, where "0"
+    is the arm with the load mass set to 0 and "1" the difference per kg (M1 = J_p^T J_p,
+    c1 = J_p^T dJ_p/dt dtheta/dt, g1 = J_p^T g for a point load). All six are evaluated by
+    Drake (``CalcMassMatrix``, ``CalcBiasTerm``, ``CalcGravityGeneralizedForces``) on the
+    estimator's own plant of the same model file with the load set to 1 kg (and 0 kg, unless
+    the load-free part turns out configuration-independent, e.g. massless segments: then it is
+    evaluated once).
+
+    **No acceleration.** With the generalised momentum p = M(theta) dtheta/dt,
+    M dtheta' = dp/dt - dM/dt dtheta/dt, so integrating the equation of motion over one
+    estimator period [t_k, t_k+1] gives an exact identity without theta'' (the
+    "integral" or momentum form of the identification model):
+
+        k int(q - theta) dt + c [(q - theta)]_k^k+1 - [p0] + int(dM0 theta' - c0 + g0) dt
+            = m ([p1] - int(dM1 theta' - c1 + g1) dt)               i.e.  y_k = m phi_k,
+
+    n equations per period. The damping term needs only angles ([.] is the increment over the
+    period), so the encoder's noisy velocity enters only through p, weighted by the small
+    inertias. The integrals are trapezoidal (dM/dt dtheta/dt as [M] times the mean velocity),
+    exact for quantities linear in time over the period; the error is O(period^2) on the
+    smooth dynamic terms only, and zero at rest, where the identity is the static balance
+    k (q - theta) = G0 + m G1.
+
+    **Estimator.** m is constant, so the estimator is recursive least squares without
+    forgetting -- equivalently the Gaussian posterior of m from the prior N(m_prior, P0) and
+    equation errors N(0, sigma^2) per component: A = sum |phi_k|^2, b = sum phi_k . y_k,
+    m_hat = (m_prior / P0 + b / sigma^2) / (1 / P0 + A / sigma^2),
+    var = 1 / (1 / P0 + A / sigma^2). Context parameters: ``prior_kg`` and
+    ``prior_variance_kg2`` (n_arms each; default the middle of the trained loads and
+    (half their range)^2) and ``sigma`` (N m s; it only sets how fast the data outweigh the
+    prior, and what ``variance_kg2`` reports). Hanging at rest, G1 = 0: the estimate leaves the
+    prior only once the arm lifts the load.
+
+    Discrete, period ``period_s``: the first update (t = 0) stores the sample, every later one
+    adds the period that ends at it.
+    """
+
+    def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
+                 prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
+                 hold_step_s: float | None = None):
+        super().__init__()
+        from pydrake.multibody.plant import MultibodyPlant
+        from .arm import parse_into
+        self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
+        n, B = arm.n_joints, self.n_arms
+        N = n * B
+        loads = arm.grid.loads_kg
+        prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
+        prior_var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None \
+            else prior_variance_kg2
+        # the estimator's own model of the bank (a controller's model: never the simulated one)
+        plant = MultibodyPlant(0.0)
+        instances = [parse_into(plant, arm.model_file, f"arm{i}" if B > 1 else "")
+                     for i in range(B)]
+        plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+        plant.Finalize()
+        self._plant = plant
+        order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                           for nm in arm.joint_names] for inst in instances]).ravel()
+        self._order = order  # plant index of arm-major dof
+        self._ctx1 = plant.CreateDefaultContext()
+        self._ctx0 = plant.CreateDefaultContext()
+        for inst in instances:
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx1, 1.0)
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx0, 0.0)
+        self._k = np.tile(arm.stiffness, B)
+        self._c = np.tile(arm.damping, B)
+        self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
+        self._constant_part0 = self._probe_constant_part0()
+        self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
+
+        self.prior_parameter = self.DeclareNumericParameter(
+            BasicVector(np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy()))
+        self.prior_variance_parameter = self.DeclareNumericParameter(
+            BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
+        self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
+        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
+        if self.drive_index is not None and sorted(self.drive_index.tolist()) != list(range(N)):
+            raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
+        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
+        # state: [count, A (B), b (B), impulse (N), and at the last period boundary: delta,
+        #         theta, theta dot, torque, p0, p1, r0, r1 (N each), M0, M1 blocks (B n n)]
+        self._n_state = 1 + 2 * B + 9 * N + 2 * B * n * n
+        self.DeclareDiscreteState(self._n_state)
+        self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
+        if self.hold_step_s is not None:
+            r = self.period_s / self.hold_step_s
+            if abs(r - round(r)) > 1e-9 or round(r) < 1:
+                raise ValueError(f"the estimator period {period_s} s must be a multiple of the "
+                                 f"hold step {hold_step_s} s")
+            self._steps_per_period = int(round(r))
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            self.period_s if self.hold_step_s is None else self.hold_step_s, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._reset)
+        self.load_output = self.DeclareVectorOutputPort(
+            "load_kg", B, self._calc_load,
+            prerequisites_of_calc={self.xd_ticket(), self.all_parameters_ticket()})
+        self.variance_output = self.DeclareVectorOutputPort(
+            "variance_kg2", B, self._calc_variance,
+            prerequisites_of_calc={self.xd_ticket(), self.all_parameters_ticket()})
+
+    # -- parameters --------------------------------------------------------------------------
+    def set_prior(self, context, prior_kg, prior_variance_kg2=None) -> None:
+        B = self.n_arms
+        prior = np.broadcast_to(np.asarray(prior_kg, dtype=float), (B,))
+        context.get_mutable_numeric_parameter(self.prior_parameter).SetFromVector(prior)
+        if prior_variance_kg2 is not None:
+            var = np.broadcast_to(np.asarray(prior_variance_kg2, dtype=float), (B,))
+            if not np.all(var > 0):
+                raise ValueError("prior variance must be > 0")
+            context.get_mutable_numeric_parameter(self.prior_variance_parameter).SetFromVector(
+                var)
+
+    # -- model terms -------------------------------------------------------------------------
+    def _terms(self, ctx, theta, theta_dot):
+        """(M blocks (B, n, n), c - tau_g (N)) in arm-major order at (theta, theta_dot)."""
+        plant = self._plant
+        q = np.empty(theta.size)
+        q[self._order] = theta
+        v = np.empty(theta.size)
+        v[self._order] = theta_dot
+        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
+        M = plant.CalcMassMatrix(ctx)[np.ix_(self._order, self._order)]
+        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[self._order]
+        return M[self._blocks], r
+
+    def _probe_constant_part0(self):
+        """The load-free part (M0, c0 - g0) if it does not depend on the state, else None."""
+        rng = np.random.default_rng(0)
+        N = self.arm.n_joints * self.n_arms
+        first = None
+        for _ in range(3):
+            theta, theta_dot = rng.uniform(-1.5, 1.5, N), rng.uniform(-2, 2, N)
+            M0, r0 = self._terms(self._ctx0, theta, theta_dot)
+            if first is None:
+                first = (M0, r0)
+            elif np.max(np.abs(M0 - first[0])) > 1e-14 or np.max(np.abs(r0)) > 1e-12:
+                return None
+        return first if np.max(np.abs(first[1])) <= 1e-12 else None
+
+    def _sample(self, context):
+        """delta = q - theta, theta, theta dot, gear torque k q + c dq/dt - k theta, p0, p1,
+        r0, r1, M0, M1 at the current inputs (the Drake terms only when ``with_model``)."""
+        N = self.arm.n_joints * self.n_arms
+        gear = self.gear_input.Eval(context)
+        drive = self.drive_input.Eval(context)
+        if self.drive_index is not None:
+            drive = np.concatenate([drive[self.drive_index], drive[N + self.drive_index]])
+        theta, theta_dot = drive[:N], drive[N:]
+        delta = gear[:N] - theta
+        torque = self._k * delta + self._c * gear[N:]  # k (q - theta) + c dq/dt
+        return delta, theta, theta_dot, torque
+
+    def _model_terms(self, theta, theta_dot):
+        M1, r1 = self._terms(self._ctx1, theta, theta_dot)
+        if self._constant_part0 is None:
+            M0, r0 = self._terms(self._ctx0, theta, theta_dot)
+        else:
+            M0, r0 = self._constant_part0
+        M1, r1 = M1 - M0, r1 - r0  # per kg
+        v = theta_dot.reshape(self.n_arms, -1, 1)
+        return (M0 @ v).ravel(), (M1 @ v).ravel(), r0, r1, M0, M1
+
+    def _split(self, x):
+        B, n = self.n_arms, self.arm.n_joints
+        N = B * n
+        parts, i = [], 0
+        for size in (1, B, B, N, N, N, N, N, N, N, N, N, B * n * n, B * n * n):
+            parts.append(x[i:i + size])
+            i += size
+        parts[-2] = parts[-2].reshape(B, n, n)
+        parts[-1] = parts[-1].reshape(B, n, n)
+        return parts
+
+    def _reset(self, context, discrete_state):
+        discrete_state.get_mutable_vector(0).SetFromVector(np.zeros(self._n_state))
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(0).get_value()
+        count, A, b, impulse, *old = self._split(x)
+        count = int(round(count[0]))
+        delta, theta, theta_dot, torque = self._sample(context)
+        A, b = A.copy(), b.copy()
+        if self.hold_step_s is not None:
+            # the gear command is held over each step h: its impulse is h (k q_j + c dq_j)
+            # and the spring's -k theta_j (explicit); accumulated every step, cheaply
+            boundary = count % self._steps_per_period == 0
+            if not boundary:
+                state = x.copy()
+                state[0] = count + 1
+                i = 1 + 2 * self.n_arms
+                state[i:i + impulse.size] += self.hold_step_s * torque
+                discrete_state.get_mutable_vector(0).SetFromVector(state)
+                return
+        new_terms = self._model_terms(theta, theta_dot)
+        if count > 0:
+            d0, th0, v0, tq0, p00, p10, r00, r10, M00, M10 = old
+            p01, p11, r01, r11, M01, M11 = new_terms
+            h = self.period_s
+            B = self.n_arms
+            v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
+            dM0v = ((M01 - M00) @ v_mean).ravel()
+            dM1v = ((M11 - M10) @ v_mean).ravel()
+            if self.hold_step_s is None:  # a continuous gear: trapezoid, damping exact
+                spring = self._k * 0.5 * h * (d0 + delta) + self._c * (delta - d0)
+            else:  # held gear torque (impulse) and implicit drive-side damping -c dtheta
+                spring = impulse - self._c * (theta - th0)
+            y = spring - (p01 - p00) + dM0v - 0.5 * h * (r00 + r01)
+            phi = (p11 - p10) - dM1v + 0.5 * h * (r10 + r11)
+            A += (phi * phi).reshape(B, -1).sum(axis=1)
+            b += (phi * y).reshape(B, -1).sum(axis=1)
+        impulse = np.zeros_like(impulse)
+        if self.hold_step_s is not None:
+            impulse = self.hold_step_s * torque
+        p0, p1, r0, r1, M0, M1 = new_terms
+        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
+            [[count + 1], A, b, impulse, delta, theta, theta_dot, torque, p0, p1, r0, r1,
+             M0.ravel(), M1.ravel()]))
+
+    def _posterior(self, context):
+        x = context.get_discrete_state(0).get_value()
+        B = self.n_arms
+        A, b = x[1:1 + B], x[1 + B:1 + 2 * B]
+        p = context.get_numeric_parameter
+        prior = p(self.prior_parameter).get_value()
+        info0 = 1.0 / p(self.prior_variance_parameter).get_value()
+        s2 = p(self.sigma_parameter).get_value()[0] ** 2
+        info = info0 + A / s2
+        return (prior * info0 + b / s2) / info, 1.0 / info
+
+    def _calc_load(self, context, output):
+        output.SetFromVector(self._posterior(context)[0])
+
+    def _calc_variance(self, context, output):
+        output.SetFromVector(self._posterior(context)[1])
