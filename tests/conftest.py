@@ -55,3 +55,22 @@ def run_dmp(*, start, goal, weights=None, f2=None, t_end, time_step=None, config
 def arm():
     from dmp_drake.arm import load_model
     return load_model("planar2")
+
+
+#: Modules whose tests run Drake rollouts, subprocesses, notebooks or browsers: the slow tier.
+#: ``pytest -m "not slow"`` runs the unit tier (equations, mixing, optimisers, loaders, models);
+#: the README's test command runs everything.
+SLOW_MODULES = {"test_engine", "test_training", "test_cli", "test_reproduce", "test_safety",
+                "test_notebooks", "test_cluster", "test_compliance", "test_online", "test_view",
+                "test_arm"}
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: runs Drake rollouts, subprocesses, notebooks or "
+                                       "a browser (deselect with -m 'not slow')")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)

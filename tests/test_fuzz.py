@@ -36,6 +36,7 @@ def run_main(argv, capsys):
     return code, out
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(x=number_text, y=number_text, load=number_text, hold=number_text)
 def test_evaluate_arguments_work_or_fail_cleanly(x, y, load, hold, capsys):
@@ -73,10 +74,14 @@ def test_random_bytes_as_weights_are_a_weights_error(npz, meta, tmp_path):
         load_weights(tmp_path / "w.npz")
 
 
+def _containers(children):
+    return st.one_of(st.lists(children, max_size=3),
+                     st.dictionaries(st.text(max_size=8), children, max_size=3))
+
+
 json_values = st.recursive(
     st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(), st.text(max_size=5)),
-    lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(st.text(max_size=8), c, max_size=3)),
-    max_leaves=10)
+    _containers, max_leaves=10)
 
 
 @pytest.fixture(scope="module")

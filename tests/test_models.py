@@ -55,6 +55,7 @@ def test_articulated3_fk_ik_and_joint0_carries_no_gravity(art3):
         assert np.all(theta >= np.array(art3.lower_rad)) and np.all(theta <= art3.upper_rad)
 
 
+@pytest.mark.slow
 def test_heavy_arm_settles_at_the_analytic_equilibrium(heavy):
     """f2 off, 20 s hold: k (q - theta) = G(theta) including the link masses, within 0.2 mm."""
     corners = [(0.25, -0.05), (0.50, 0.05), (0.37, 0.0)]
@@ -85,6 +86,7 @@ def _write_arm(folder: Path, l1=0.30, l2=0.20, k=14.0):
     return folder / "mine.sdf"
 
 
+@pytest.mark.slow
 def test_a_users_model_file_is_parsed_simulated_and_sags_as_the_oracle_says(tmp_path):
     arm = load_model(str(_write_arm(tmp_path)))
     assert arm.name == "mine" and arm.stiffness == (14.0, 14.0)
