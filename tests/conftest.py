@@ -65,6 +65,12 @@ SLOW_MODULES = {"test_engine", "test_training", "test_cli", "test_reproduce", "t
                 "test_arm"}
 
 
+#: Single tests of otherwise quick modules that integrate continuous Drake systems for seconds.
+SLOW_TESTS = {"test_f1_weights_reproduce_reference_trajectory",
+              "test_zero_forcing_reaches_goal_and_matches_eq1", "test_phase_is_closed_form",
+              "test_discrete_error_shrinks_with_step"}
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: runs Drake rollouts, subprocesses, notebooks or "
                                        "a browser (deselect with -m 'not slow')")
@@ -72,5 +78,6 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+        if (item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES
+                or getattr(item, "originalname", item.name) in SLOW_TESTS):
             item.add_marker(pytest.mark.slow)
