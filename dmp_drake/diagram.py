@@ -69,6 +69,8 @@ class OnlineOptions:
     goal_time_constant_s: float | None = DEFAULT_GOAL_TIME_CONSTANT_S
     estimator_period_s: float = DEFAULT_ESTIMATOR_PERIOD_S
     estimator_sigma: float = 1e-3
+    estimator_ignore_before_s: float = 0.0
+    goal_switch: bool = True  # False: goals are constant per rollout (a faster Diagram)
 
     @classmethod
     def from_weights(cls, weights, **kwargs) -> "OnlineOptions":
@@ -230,6 +232,9 @@ class RolloutDiagram:
         root.SetTime(0.0)
         start = np.tile(self.arm.start_rad, n)
         goals = np.asarray(goals_m, dtype=float).reshape(n * d)
+        if switch_goals_m is not None and not self.goal_schedule.switching and \
+                np.any(np.isfinite(np.asarray(switch_at_s, dtype=float))):
+            raise ValueError("this Diagram was built with OnlineOptions(goal_switch=False)")
         self.goal_schedule.set_goals(
             self.goal_schedule.GetMyMutableContextFromRoot(root), goals,
             None if switch_goals_m is None else np.asarray(switch_goals_m, float).reshape(n * d),
@@ -383,7 +388,8 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     if grid.goal_dims != arm.goal_dims:
         raise ValueError(f"the grid has {grid.goal_dims} goal axes, the arm {arm.goal_dims}")
     schedule = builder.AddNamedSystem("goal_schedule", GoalSchedule(
-        goal_dims=arm.goal_dims, n_arms=n_arms, goal_m=start_goal))
+        goal_dims=arm.goal_dims, n_arms=n_arms, goal_m=start_goal,
+        switching=online.goal_switch))
     # a grid corner is reachable for any usable model (the grid was trained there)
     goal_ik = builder.AddNamedSystem("goal_ik", GoalIK(arm, n_arms=n_arms, goal_m=start_goal))
     coefficients = builder.AddNamedSystem("mixing_coefficients", MixingCoefficients(
@@ -399,6 +405,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
         estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
             arm, n_arms=n_arms, period_s=online.estimator_period_s,
             sigma=online.estimator_sigma, hold_step_s=time_step,
+            ignore_before_s=online.estimator_ignore_before_s,
             drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
         drive_port = plant.get_state_output_port()
         if online.encoder_noise_rad > 0:

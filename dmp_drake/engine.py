@@ -20,6 +20,7 @@ never stops the batch: a failing bank is split until the bad rollout is isolated
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -33,6 +34,7 @@ from .diagram import (DEFAULT_TIME_STEP_S, OnlineOptions, RolloutDiagram, Rollou
                       build_diagram)
 
 DEFAULT_BANK_SIZE = 50
+BANK_QUANTUM = 5  # bank sizes are multiples of this (see RolloutEngine.bank_for)
 
 
 @dataclass
@@ -154,11 +156,22 @@ class RolloutEngine:
         p = self.sample_period_s
         return float(np.ceil((self.config.duration_s + self.hold_s) / p - 1e-9) * p)
 
-    def _bank(self, n: int, h: float) -> RolloutDiagram:
-        if (n, h) not in self._banks:
-            self._banks[(n, h)] = build_diagram(self.arm, n, config=self.config, time_step=h,
-                                                online=self.online)
-        return self._banks[(n, h)]
+    def _bank(self, n: int, h: float, switching: bool = False) -> RolloutDiagram:
+        key = (n, h) if self.online is None else (n, h, switching)
+        if key not in self._banks:
+            online = None if self.online is None else dataclasses.replace(
+                self.online, goal_switch=switching)
+            self._banks[key] = build_diagram(self.arm, n, config=self.config, time_step=h,
+                                             online=online)
+        return self._banks[key]
+
+    def bank_for(self, n: int) -> int:
+        """Arms in the bank that runs ``n`` rollouts: ``n`` rounded up to a multiple of 5
+        (at most ``bank_size``), so a short batch pads a few slots, not a whole bank, and only
+        a handful of bank Diagrams are ever built."""
+        if n <= 1:
+            return 1
+        return min(self.bank_size, int(np.ceil(n / BANK_QUANTUM)) * BANK_QUANTUM)
 
     def goal_angles(self, goals_m) -> np.ndarray:
         return np.array([self.arm.inverse_kinematics(g) for g in np.atleast_2d(goals_m)])
@@ -210,8 +223,12 @@ class RolloutEngine:
             seeds=pick(batch.seeds, np.arange(b, dtype=float)), duration_s=self.simulated_s)
         assert goals.shape == (n_arms, d)
 
+        switching = batch.switch_at_s is not None and bool(np.any(np.isfinite(batch.switch_at_s)))
+        if not switching:
+            kwargs.update(switch_goals_m=None, switch_at_s=None)
+
         def run(h):
-            return self._bank(n_arms, h).run_online(**kwargs)
+            return self._bank(n_arms, h, switching).run_online(**kwargs)
         fine = run(self.time_step)
         return fine.extrapolated_with(run(2 * self.time_step)) if self.richardson else fine
 
@@ -224,7 +241,7 @@ class RolloutEngine:
                 sub = self._run_contained(batch.take(good), with_violations)
                 _assign(out, good, sub)
             return out
-        n_arms = self.bank_size if len(batch) > 1 else 1
+        n_arms = self.bank_for(len(batch))
         try:
             log = self._simulate(batch, n_arms)
             out = self._outcome(log, batch, with_violations)
@@ -389,7 +406,11 @@ class ParallelEngine:
         if self.executor is None or len(batch) <= self.bank_size:
             return self.local.run(batch, with_violations=with_violations)
         # Chunks of whole banks, spread evenly over the workers.
-        n_chunks = max(self.workers, int(np.ceil(len(batch) / self.bank_size)))
+        # Equal chunks of at most one bank each, as many as a multiple of the workers: every
+        # worker runs the same number of equally full banks (216 rollouts on 2 workers: 6 x 36,
+        # not 4 x 50 + 16 padded to 50, which left one worker idle for a third of the time).
+        n_banks = int(np.ceil(len(batch) / self.bank_size))
+        n_chunks = self.workers * int(np.ceil(n_banks / self.workers))
         bounds = np.linspace(0, len(batch), n_chunks + 1).astype(int)
         chunks = [batch.take(slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         futures = [self.executor.submit(_run_in_worker, c, with_violations, self.engine_kwargs)

@@ -447,10 +447,13 @@ class GoalSchedule(LeafSystem):
 
     Context parameters: ``goal_m`` (n_arms d, before the switch), ``switch_goal_m`` (n_arms d)
     and ``switch_at_s`` (n_arms; +inf: never). Output at time t: arm i's ``switch_goal_m`` once
-    t >= its ``switch_at_s``, its ``goal_m`` before.
+    t >= its ``switch_at_s``, its ``goal_m`` before. ``switching=False`` ignores the switch
+    parameters: the output then depends on no time, so nothing downstream (IK, mixing
+    coefficients) is looked at again during a rollout.
     """
 
-    def __init__(self, *, goal_dims: int, n_arms: int = 1, goal_m=None):
+    def __init__(self, *, goal_dims: int, n_arms: int = 1, goal_m=None,
+                 switching: bool = True):
         super().__init__()
         self.goal_dims, self.n_arms = int(goal_dims), int(n_arms)
         size = self.goal_dims * self.n_arms
@@ -461,9 +464,12 @@ class GoalSchedule(LeafSystem):
         self.switch_goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
         self.switch_at_parameter = self.DeclareNumericParameter(
             BasicVector(np.full(self.n_arms, np.inf)))
+        self.switching = bool(switching)
+        prerequisites = {self.all_parameters_ticket()}
+        if self.switching:
+            prerequisites.add(self.time_ticket())
         self.goal_output = self.DeclareVectorOutputPort(
-            "goal_m", size, self._calc_goal,
-            prerequisites_of_calc={self.time_ticket(), self.all_parameters_ticket()})
+            "goal_m", size, self._calc_goal, prerequisites_of_calc=prerequisites)
 
     def set_goals(self, context, goal_m, switch_goal_m=None, switch_at_s=None) -> None:
         p = context.get_mutable_numeric_parameter
@@ -477,6 +483,9 @@ class GoalSchedule(LeafSystem):
 
     def _calc_goal(self, context, output):
         p = context.get_numeric_parameter
+        if not self.switching:
+            output.SetFromVector(p(self.goal_parameter).get_value())
+            return
         d = self.goal_dims
         switched = np.repeat(context.get_time() >= p(self.switch_at_parameter).get_value() - 1e-12,
                              d)
@@ -551,7 +560,9 @@ class MixingCoefficients(LeafSystem):
         load_kg = np.full(self.n_arms, 0.5 * (loads[0] + loads[-1])) if load_kg is None \
             else np.broadcast_to(np.asarray(load_kg, dtype=float), (self.n_arms,))
         self._loads = loads
+        self._unit = np.eye(loads.size)
         self._goal_memo = [None, None]
+        self._memo = [None, None]
         goal = np.asarray(goal_m, dtype=float).ravel()
         self._goal_part(goal)  # refuse a default goal outside the grid at construction
         self.goal_parameter = self.DeclareNumericParameter(BasicVector(goal))
@@ -569,17 +580,24 @@ class MixingCoefficients(LeafSystem):
             d = self.grid.goal_dims
             if goal.size != d * self.n_arms:
                 raise ValueError(f"goal_m must have {d * self.n_arms} numbers, got {goal.size}")
-            return np.array([[self.grid.coefficients(goal[d * i:d * (i + 1)], m,
-                                                     extrapolate=self.extrapolate)
-                              for m in self._loads] for i in range(self.n_arms)])
+            # b(g, m_0) is the goal weights times e_0 on the load axis (the fastest in the node
+            # order); b(g, m_j) moves them to load node j
+            L = self._loads.size
+            out = np.zeros((self.n_arms, L, self.grid.n_nodes))
+            for i in range(self.n_arms):
+                b0 = self.grid.coefficients(goal[d * i:d * (i + 1)], self._loads[0],
+                                            extrapolate=self.extrapolate).reshape(-1, L)
+                for j in range(L):
+                    out[i, j].reshape(-1, L)[:, j] = b0[:, 0]
+            return out
         return _memo_by_value(self._goal_memo, goal, compute)
 
     def load_hats(self, load_kg) -> np.ndarray:
         """(n_arms, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)."""
         a = self._loads
         m = np.asarray(load_kg, dtype=float)
-        if self.clamp_load:
-            m = np.clip(m, a[0], a[-1])
+        if self.clamp_load:  # np.interp holds the ends: hat_j(m) = interp(m, loads, e_j)
+            return np.column_stack([np.interp(m, a, e) for e in self._unit])
         i = np.clip(np.searchsorted(a, m, side="right") - 1, 0, a.size - 2)
         f = (m - a[i]) / (a[i + 1] - a[i])
         hats = np.zeros((m.size, a.size))
@@ -594,10 +612,12 @@ class MixingCoefficients(LeafSystem):
             else p(self.goal_parameter).get_value()
         load = self.load_input.Eval(context) if self.load_input.HasValue(context) \
             else p(self.load_parameter).get_value()
-        if not np.all(np.isfinite(load)):
-            raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
-        b = np.einsum("al,alk->ak", self.load_hats(load), self._goal_part(goal))
-        output.SetFromVector(b.ravel())
+        def compute():
+            if not np.all(np.isfinite(load)):
+                raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
+            return np.einsum("al,alk->ak", self.load_hats(load), self._goal_part(goal)).ravel()
+        # goal and load change rarely (a switch; the estimator's period): skip equal inputs
+        output.SetFromVector(_memo_by_value(self._memo, np.concatenate([goal, load]), compute))
 
 
 class EncoderNoise(LeafSystem):
@@ -711,7 +731,7 @@ class LoadEstimator(LeafSystem):
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
-                 hold_step_s: float | None = None):
+                 hold_step_s: float | None = None, ignore_before_s: float = 0.0):
         super().__init__()
         from pydrake.multibody.plant import MultibodyPlant
         from .arm import parse_into
@@ -732,6 +752,7 @@ class LoadEstimator(LeafSystem):
         order = np.array([[plant.GetJointByName(nm, inst).position_start()
                            for nm in arm.joint_names] for inst in instances]).ravel()
         self._order = order  # plant index of arm-major dof
+        self._identity = bool(np.array_equal(order, np.arange(order.size)))
         self._ctx1 = plant.CreateDefaultContext()
         self._ctx0 = plant.CreateDefaultContext()
         for inst in instances:
@@ -752,20 +773,23 @@ class LoadEstimator(LeafSystem):
         if self.drive_index is not None and sorted(self.drive_index.tolist()) != list(range(N)):
             raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
         self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
-        # state: [count, A (B), b (B), impulse (N), and at the last period boundary: delta,
-        #         theta, theta dot, torque, p0, p1, r0, r1 (N each), M0, M1 blocks (B n n)]
-        self._n_state = 1 + 2 * B + 9 * N + 2 * B * n * n
+        # state: [count, A (B), b (B), held gear impulse since the last sample (N), and at
+        #         the last sample: delta, theta, theta dot, gear velocity, p0, p1, r0, r1
+        #         (N each), M0, M1 blocks (B n n), and the posterior: estimate, variance (B)]
+        self._n_state = 1 + 2 * B + 9 * N + 2 * B * n * n + 2 * B
         self.DeclareDiscreteState(self._n_state)
         self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
+        step = self.period_s
         if self.hold_step_s is not None:
             r = self.period_s / self.hold_step_s
             if abs(r - round(r)) > 1e-9 or round(r) < 1:
                 raise ValueError(f"the estimator period {period_s} s must be a multiple of the "
                                  f"hold step {hold_step_s} s")
             self._steps_per_period = int(round(r))
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            self.period_s if self.hold_step_s is None else self.hold_step_s, 0.0, self._update)
+            step = self.hold_step_s
+        self.DeclarePeriodicDiscreteUpdateEvent(step, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
+        self.ignore_before_s = float(ignore_before_s)
         self.load_output = self.DeclareVectorOutputPort(
             "load_kg", B, self._calc_load,
             prerequisites_of_calc={self.xd_ticket(), self.all_parameters_ticket()})
@@ -789,13 +813,18 @@ class LoadEstimator(LeafSystem):
     def _terms(self, ctx, theta, theta_dot):
         """(M blocks (B, n, n), c - tau_g (N)) in arm-major order at (theta, theta_dot)."""
         plant = self._plant
-        q = np.empty(theta.size)
-        q[self._order] = theta
-        v = np.empty(theta.size)
-        v[self._order] = theta_dot
-        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-        M = plant.CalcMassMatrix(ctx)[np.ix_(self._order, self._order)]
-        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[self._order]
+        if self._identity:
+            plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
+            M = plant.CalcMassMatrix(ctx)
+            r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
+        else:
+            q = np.empty(theta.size)
+            q[self._order] = theta
+            v = np.empty(theta.size)
+            v[self._order] = theta_dot
+            plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
+            M = plant.CalcMassMatrix(ctx)[np.ix_(self._order, self._order)]
+            r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[self._order]
         return M[self._blocks], r
 
     def _probe_constant_part0(self):
@@ -813,8 +842,7 @@ class LoadEstimator(LeafSystem):
         return first if np.max(np.abs(first[1])) <= 1e-12 else None
 
     def _sample(self, context):
-        """delta = q - theta, theta, theta dot, gear torque k q + c dq/dt - k theta, p0, p1,
-        r0, r1, M0, M1 at the current inputs (the Drake terms only when ``with_model``)."""
+        """delta = q - theta, theta, dtheta/dt, dq/dt at the current inputs."""
         N = self.arm.n_joints * self.n_arms
         gear = self.gear_input.Eval(context)
         drive = self.drive_input.Eval(context)
@@ -822,8 +850,7 @@ class LoadEstimator(LeafSystem):
             drive = np.concatenate([drive[self.drive_index], drive[N + self.drive_index]])
         theta, theta_dot = drive[:N], drive[N:]
         delta = gear[:N] - theta
-        torque = self._k * delta + self._c * gear[N:]  # k (q - theta) + c dq/dt
-        return delta, theta, theta_dot, torque
+        return delta, theta, theta_dot, gear[N:]
 
     def _model_terms(self, theta, theta_dot):
         M1, r1 = self._terms(self._ctx1, theta, theta_dot)
@@ -844,57 +871,72 @@ class LoadEstimator(LeafSystem):
             i += size
         parts[-2] = parts[-2].reshape(B, n, n)
         parts[-1] = parts[-1].reshape(B, n, n)
-        return parts
+        return parts  # without the posterior (the last 2 B)
 
     def _reset(self, context, discrete_state):
-        discrete_state.get_mutable_vector(0).SetFromVector(np.zeros(self._n_state))
+        x = np.zeros(self._n_state)
+        B = self.n_arms
+        x[-2 * B:] = np.concatenate(self._posterior(context, np.zeros(B), np.zeros(B)))
+        discrete_state.get_mutable_vector(0).SetFromVector(x)
+
+    def _integral(self, f0, f1):
+        """int f dt over one period from its ends: the trapezoid, or -- for a quantity the
+        discrete plant holds over each step h (explicit) -- the left Riemann sum at step h,
+        trapezoid - (h / 2) [f] (Euler-Maclaurin), both to O(period^2)."""
+        T = 0.5 * self.period_s * (f0 + f1)
+        return T if self.hold_step_s is None else T - 0.5 * self.hold_step_s * (f1 - f0)
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(0).get_value()
-        count, A, b, impulse, *old = self._split(x)
-        count = int(round(count[0]))
-        delta, theta, theta_dot, torque = self._sample(context)
-        A, b = A.copy(), b.copy()
-        if self.hold_step_s is not None:
-            # the gear command is held over each step h: its impulse is h (k q_j + c dq_j)
-            # and the spring's -k theta_j (explicit); accumulated every step, cheaply
-            boundary = count % self._steps_per_period == 0
-            if not boundary:
-                state = x.copy()
-                state[0] = count + 1
-                i = 1 + 2 * self.n_arms
-                state[i:i + impulse.size] += self.hold_step_s * torque
-                discrete_state.get_mutable_vector(0).SetFromVector(state)
-                return
+        count = int(round(x[0]))
+        N = self.arm.n_joints * self.n_arms
+        i_impulse = 1 + 2 * self.n_arms
+        if self.hold_step_s is not None and count % self._steps_per_period:
+            # between samples: only the held gear impulse, h (k (q_j - theta_j) + c dq_j/dt)
+            gear = self.gear_input.Eval(context)
+            drive = self.drive_input.Eval(context)
+            theta = drive[:N] if self.drive_index is None else drive[self.drive_index]
+            state = x.copy()
+            state[0] = count + 1
+            state[i_impulse:i_impulse + N] += self.hold_step_s * (
+                self._k * (gear[:N] - theta) + self._c * gear[N:])
+            discrete_state.get_mutable_vector(0).SetFromVector(state)
+            return
+        _, A, b, impulse, *old = self._split(x)
+        delta, theta, theta_dot, gear_v = self._sample(context)
         new_terms = self._model_terms(theta, theta_dot)
-        if count > 0:
-            d0, th0, v0, tq0, p00, p10, r00, r10, M00, M10 = old
+        A, b = A.copy(), b.copy()
+        if count > 0 and context.get_time() > self.ignore_before_s + 1e-9:
+            d0, th0, v0, gear_v0, p00, p10, r00, r10, M00, M10 = old
             p01, p11, r01, r11, M01, M11 = new_terms
-            h = self.period_s
             B = self.n_arms
             v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
             dM0v = ((M01 - M00) @ v_mean).ravel()
             dM1v = ((M11 - M10) @ v_mean).ravel()
-            if self.hold_step_s is None:  # a continuous gear: trapezoid, damping exact
-                spring = self._k * 0.5 * h * (d0 + delta) + self._c * (delta - d0)
-            else:  # held gear torque (impulse) and implicit drive-side damping -c dtheta
+            if self.hold_step_s is None:
+                # a continuous gear: int k (q - theta) dt by the trapezoid with its end-slope
+                # correction (O(period^4)); the damping c int d(q - theta)/dt dt = c [delta]
+                hp = self.period_s
+                spring = self._k * (0.5 * hp * (d0 + delta) + hp * hp / 12 * (
+                    (gear_v0 - v0) - (gear_v - theta_dot))) + self._c * (delta - d0)
+            else:
+                # the discrete plant holds the gear's k q + c dq/dt and the spring's -k theta
+                # over each step (summed exactly, above); its damping -c dtheta/dt is
+                # implicit, so its impulse is exactly -c [theta]
                 spring = impulse - self._c * (theta - th0)
-            y = spring - (p01 - p00) + dM0v - 0.5 * h * (r00 + r01)
-            phi = (p11 - p10) - dM1v + 0.5 * h * (r10 + r11)
+            y = spring - (p01 - p00) + dM0v - self._integral(r00, r01)
+            phi = (p11 - p10) - dM1v + self._integral(r10, r11)
             A += (phi * phi).reshape(B, -1).sum(axis=1)
             b += (phi * y).reshape(B, -1).sum(axis=1)
-        impulse = np.zeros_like(impulse)
-        if self.hold_step_s is not None:
-            impulse = self.hold_step_s * torque
+        impulse = np.zeros(N) if self.hold_step_s is None else \
+            self.hold_step_s * (self._k * delta + self._c * gear_v)
         p0, p1, r0, r1, M0, M1 = new_terms
         discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
-            [[count + 1], A, b, impulse, delta, theta, theta_dot, torque, p0, p1, r0, r1,
-             M0.ravel(), M1.ravel()]))
+            [[count + 1], A, b, impulse, delta, theta, theta_dot, gear_v, p0, p1, r0, r1,
+             M0.ravel(), M1.ravel(), *self._posterior(context, A, b)]))
 
-    def _posterior(self, context):
-        x = context.get_discrete_state(0).get_value()
-        B = self.n_arms
-        A, b = x[1:1 + B], x[1 + B:1 + 2 * B]
+    def _posterior(self, context, A, b):
+        """(estimate, variance) from the sums A = sum |phi|^2, b = sum phi . y and the prior."""
         p = context.get_numeric_parameter
         prior = p(self.prior_parameter).get_value()
         info0 = 1.0 / p(self.prior_variance_parameter).get_value()
@@ -903,7 +945,8 @@ class LoadEstimator(LeafSystem):
         return (prior * info0 + b / s2) / info, 1.0 / info
 
     def _calc_load(self, context, output):
-        output.SetFromVector(self._posterior(context)[0])
+        output.SetFromVector(context.get_discrete_state(0).get_value()[-2 * self.n_arms:
+                                                                       -self.n_arms])
 
     def _calc_variance(self, context, output):
-        output.SetFromVector(self._posterior(context)[1])
+        output.SetFromVector(context.get_discrete_state(0).get_value()[-self.n_arms:])

@@ -1,0 +1,297 @@
+"""Issue 9: goal and load as ports, f2 mixed inside the Diagram, the load estimated online."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.multibody.plant import AddMultibodyPlant
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from dmp_drake.arm import UnreachableGoalError, load_model
+from dmp_drake.diagram import OnlineOptions, add_compliant_arms, connect_gear_side, plant_config
+from dmp_drake.engine import Batch, RolloutEngine
+from dmp_drake.errors import DmpDrakeError, UsageError
+from dmp_drake.evaluation import mixture_batch
+from dmp_drake.mixing import OutsideGridError
+from dmp_drake.online import evaluate_unknown_load, run_online
+from dmp_drake.systems import (CanonicalSystem, DmpSystem, GoalIK, LoadEstimator, Mixer,
+                               MixingCoefficients)
+from dmp_drake.weights import load_weights
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return load_model("planar2")
+
+
+@pytest.fixture(scope="module")
+def weights(arm):
+    return load_weights(None, arm)
+
+
+# -- an unconnected goal port is today's DMP, bit for bit ------------------------------------
+# Generated with the DmpSystem / Mixer / CanonicalSystem of commit 6f9ddd1 (before issue 9) on
+# pydrake 1.51.1, x86-64: the hand-wired Diagram of ``_wired`` at goal (0.437, -0.018) m,
+# 0.52 kg, plant [theta, dtheta] then DMP desired_state, discrete (h = 10 ms, t = 2.5 s) and
+# continuous (radau3 at 1e-4, t = 0.5 s).
+GOLDEN = {
+    0.01: ['-0x1.5c76279b5499fp-1', '0x1.412a5940efd38p+0', '-0x1.29c38d5eaed83p-10',
+           '-0x1.a742635a3524ap-8', '-0x1.da65197070028p-2', '0x1.5e6a92e3c6445p+0',
+           '0x1.15a97b6b01c00p-7', '0x1.dc278a9888000p-15'],
+    None: ['-0x1.0a317e51921e0p-1', '0x1.277f288eaa192p+0', '0x1.49bdef769cfe5p-2',
+           '0x1.bc0573b0e6893p-1', '-0x1.d57834731fee4p-2', '0x1.3510ebb0afdcdp+0',
+           '0x1.248f3d8270e96p-2', '0x1.928fe9e500428p-1'],
+}
+
+
+def _wired(arm, weights, h):
+    cfg = weights.config
+    goal_m, load = np.array([0.437, -0.018]), 0.52
+    b = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(plant_config(h), b)
+    (inst,) = add_compliant_arms(plant, arm)
+    plant.Finalize()
+    (c1, w1), (c2, w2) = cfg.f1_basis(), cfg.f2_basis()
+    can = b.AddSystem(CanonicalSystem(tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=h))
+    dmp = b.AddSystem(DmpSystem(start=arm.start_rad, goal=arm.inverse_kinematics(goal_m),
+                                tau=cfg.tau, alpha_z=cfg.alpha_z, beta_z=cfg.beta_z,
+                                centers=c1, widths=w1, weights=weights.f1, time_step=h))
+    mix = b.AddSystem(Mixer(node_weights=weights.f2, centers=c2, widths=w2,
+                            coefficients=weights.grid.coefficients(goal_m, load)))
+    b.Connect(can.GetOutputPort("phase"), dmp.GetInputPort("phase"))
+    b.Connect(can.GetOutputPort("phase"), mix.GetInputPort("phase"))
+    b.Connect(mix.GetOutputPort("f2"), dmp.GetInputPort("f2"))
+    connect_gear_side(b, plant, [inst], dmp.GetOutputPort("desired_state"), arm)
+    sim = Simulator(b.Build())
+    if h is None:
+        ResetIntegratorFromFlags(sim, "radau3", 0.01)
+        sim.get_mutable_integrator().set_target_accuracy(1e-4)
+    pc = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    plant.GetBodyByName("load").SetMass(pc, load)
+    plant.SetPositions(pc, arm.start_rad)
+    sim.Initialize()
+    sim.AdvanceTo(0.5 if h is None else 2.5)
+    dc = dmp.GetMyContextFromRoot(sim.get_context())
+    return np.concatenate([plant.GetPositionsAndVelocities(pc),
+                           dmp.desired_state_output.Eval(dc)])
+
+
+@pytest.mark.parametrize("h", [0.01, None])
+def test_unconnected_goal_port_is_todays_dmp_bit_for_bit(arm, weights, h):
+    got = [float(v).hex() for v in _wired(arm, weights, h)]
+    assert got == GOLDEN[h]
+
+
+def test_connected_constant_goal_equals_the_parameter_and_the_filter_is_silent(weights):
+    cfg = weights.config
+    c, w = cfg.f1_basis()
+    goal = np.array([0.3, 1.1])
+    runs = []
+    for wiring in ("parameter", "port", "filtered port"):
+        b = DiagramBuilder()
+        can = b.AddSystem(CanonicalSystem(tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=0.01))
+        dmp = b.AddSystem(DmpSystem(
+            start=[-1.5, 0.0], goal=goal if wiring == "parameter" else [9.0, 9.0],
+            tau=cfg.tau, alpha_z=cfg.alpha_z, beta_z=cfg.beta_z, centers=c, widths=w,
+            weights=weights.f1, time_step=0.01,
+            goal_time_constant_s=0.1 if wiring == "filtered port" else None))
+        b.Connect(can.phase_output, dmp.phase_input)
+        if wiring != "parameter":
+            src = b.AddSystem(ConstantVectorSource(goal))
+            b.Connect(src.get_output_port(), dmp.goal_input)
+        sim = Simulator(b.Build())
+        sim.Initialize()
+        sim.AdvanceTo(2.0)
+        runs.append(dmp.desired_state_output.Eval(dmp.GetMyContextFromRoot(sim.get_context())))
+    assert np.array_equal(runs[0], runs[1])
+    assert np.array_equal(runs[0], runs[2])  # g_f starts at g: a constant goal never moves it
+
+
+def test_goal_filter_is_first_order_with_its_time_constant(weights):
+    """After a step of the goal port at 0.5 s the DMP's g_f follows 1 - exp(-(t - 0.5) / T_g)."""
+    from dmp_drake.systems import GoalSchedule
+    cfg = weights.config
+    c, w = cfg.f1_basis()
+    b = DiagramBuilder()
+    can = b.AddSystem(CanonicalSystem(tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=0.01))
+    step = b.AddSystem(GoalSchedule(goal_dims=1, goal_m=[0.0]))
+    dmp = b.AddSystem(DmpSystem(start=[0.0], goal=[0.0], tau=cfg.tau, alpha_z=cfg.alpha_z,
+                                beta_z=cfg.beta_z, centers=c, widths=w, time_step=0.01,
+                                goal_time_constant_s=0.1))
+    b.Connect(can.phase_output, dmp.phase_input)
+    b.Connect(step.goal_output, dmp.goal_input)
+    sim = Simulator(b.Build())
+    step.set_goals(step.GetMyMutableContextFromRoot(sim.get_mutable_context()), [0.0], [1.0],
+                   0.5)
+    sim.Initialize()
+    got = []
+    for j in range(1, 31):
+        sim.AdvanceTo(0.5 + 0.01 * j)
+        got.append(dmp.GetMyContextFromRoot(sim.get_context()).get_discrete_state(0)
+                   .get_value()[2])
+    assert np.allclose(got, 1 - np.exp(-0.01 * np.arange(1, 31) / 0.1), atol=1e-12)
+
+
+# -- mixing inside the Diagram -----------------------------------------------------------------
+def test_coefficients_system_equals_the_grid(arm, weights):
+    rng = np.random.default_rng(3)
+    g = weights.grid
+    goals = np.column_stack([rng.uniform(g.xs[0], g.xs[-1], 6), rng.uniform(g.ys[0], g.ys[-1], 6)])
+    loads = rng.uniform(0.3, 0.6, 6)
+    loads[:2] = [0.3, 0.6]  # the ends of the load axis
+    sys_ = MixingCoefficients(g, n_arms=6, goal_m=goals.ravel(), load_kg=loads)
+    ctx = sys_.CreateDefaultContext()
+    got = sys_.coefficients_output.Eval(ctx).reshape(6, -1)
+    want = np.array([g.coefficients(x, m) for x, m in zip(goals, loads)])
+    assert np.max(np.abs(got - want)) <= 1e-15
+    # an estimate outside the trained loads is held at the nearest trained load
+    sys_.load_input.FixValue(ctx, np.full(6, 0.9))
+    got = sys_.coefficients_output.Eval(ctx).reshape(6, -1)
+    assert np.allclose(got, [g.coefficients(x, 0.6) for x in goals], atol=1e-15)
+
+
+def test_in_diagram_mixing_equals_numpy_premixing(arm, weights):
+    goals = np.array([[0.437, -0.018], [0.25, 0.05], [0.5, -0.05], [0.33, 0.01]])
+    loads = np.array([0.52, 0.3, 0.6, 0.41])
+    today = RolloutEngine(arm=arm, bank_size=4, config=weights.config).run(
+        mixture_batch(weights, goals, loads))
+    inside = RolloutEngine(arm=arm, bank_size=4, config=weights.config,
+                           online=OnlineOptions.from_weights(weights)).run(
+        Batch(goals, loads, weights.f1, np.zeros((4, 2, weights.config.n_f2))))
+    for name in ("final_position_m", "hold_position_m", "joint_limit_violation_rad"):
+        assert np.max(np.abs(getattr(today, name) - getattr(inside, name))) <= 1e-12, name
+    assert np.max(today.error_m) < 1e-3
+
+
+# -- the load estimator ------------------------------------------------------------------------
+def test_estimator_is_exact_on_the_static_balance(arm):
+    """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
+    theta = np.array([-0.4, 1.1, 0.2, 0.7])
+    loads = [0.37, 0.58]
+    q = np.concatenate([theta[:2] + arm.gravity_torque(theta[:2], loads[0]) / arm.stiffness,
+                        theta[2:] + arm.gravity_torque(theta[2:], loads[1]) / arm.stiffness])
+    b = DiagramBuilder()
+    est = b.AddSystem(LoadEstimator(arm, n_arms=2, period_s=0.04))
+    gear = b.AddSystem(ConstantVectorSource(np.concatenate([q, np.zeros(4)])))
+    drive = b.AddSystem(ConstantVectorSource(np.concatenate([theta, np.zeros(4)])))
+    b.Connect(gear.get_output_port(), est.gear_input)
+    b.Connect(drive.get_output_port(), est.drive_input)
+    sim = Simulator(b.Build())
+    sim.Initialize()
+    ctx = est.GetMyContextFromRoot(sim.get_context())
+    assert np.allclose(est.load_output.Eval(ctx), 0.45)  # the prior until data arrive
+    sim.AdvanceTo(0.2)
+    # exact data: the posterior mean is m + (prior - m) var / P0 (the prior's remaining pull)
+    var = est.variance_output.Eval(ctx)
+    want = np.array(loads) + (0.45 - np.array(loads)) * var / 0.15**2
+    assert np.allclose(est.load_output.Eval(ctx), want, rtol=0, atol=1e-12)
+    assert np.allclose(est.load_output.Eval(ctx), loads, atol=1e-4) and np.all(var < 1e-7)
+
+
+def test_estimator_converges_to_the_true_load_noise_free(arm, weights):
+    """Hidden loads across the trained range, noise free, closed loop (the estimate drives f2).
+
+    Tolerance 5 g: the f2 rest offset varies by about 0.3 mm per gram at the worst node
+    (sag 26-191 mm per 0.3-0.6 kg), so 5 g keeps the error at T near the 2 mm target; the
+    estimator's own residual is the O(h) quadrature of its integrated model (about 2 g at
+    h = 10 ms on a single run, <= 0.5 g after the engine's Richardson pair).
+    """
+    goals = np.array([[0.25, -0.05], [0.5, 0.05], [0.4, 0.0], [0.3, 0.03]])
+    loads = np.array([0.3, 0.6, 0.44, 0.52])
+    out = evaluate_unknown_load(arm, weights, goals, loads, workers=1)
+    assert np.max(np.abs(out.load_estimate_kg - loads)) <= 5e-3
+    assert np.max(np.abs(out.load_estimate_hold_kg - loads)) <= 5e-3
+    assert np.max(out.error_m) <= 2e-3 and np.max(out.hold_error_m) <= 2e-3
+    # the estimate left the prior (0.45 kg) for the loads far from it
+    assert abs(out.load_estimate_kg[0] - 0.45) > 0.1
+
+
+def test_estimator_with_encoder_noise_is_seeded_and_still_converges(arm, weights):
+    goals = np.array([[0.45, 0.0], [0.3, -0.02]])
+    loads = np.array([0.35, 0.57])
+    a = evaluate_unknown_load(arm, weights, goals, loads, workers=1, encoder_noise_rad=1e-4,
+                              seed=4)
+    b = evaluate_unknown_load(arm, weights, goals[::-1], loads[::-1], workers=1,
+                              encoder_noise_rad=1e-4, seed=4)
+    assert np.max(np.abs(a.load_estimate_kg - loads)) <= 1e-2
+    # the same rollout index gets the same noise, whatever else is in its bank (a bank of
+    # one and a bank of two agree to SAP's solver tolerance, not bit for bit)
+    c = evaluate_unknown_load(arm, weights, goals[:1], loads[:1], workers=1,
+                              encoder_noise_rad=1e-4, seed=4)
+    quiet = evaluate_unknown_load(arm, weights, goals[:1], loads[:1], workers=1)
+    assert abs(a.load_estimate_kg[0] - c.load_estimate_kg[0]) < 1e-9
+    assert abs(a.load_estimate_kg[0] - quiet.load_estimate_kg[0]) > 1e-6  # noise matters
+    assert abs(b.load_estimate_kg[1] - a.load_estimate_kg[0]) > 1e-6  # b's index 1: seed 4e6+1
+
+
+# -- run_online, goal switches and refusals ----------------------------------------------------
+def test_run_online_is_strict_json_and_reaches_a_switched_goal(arm, weights):
+    r = run_online(arm, weights, [0.45, 0.0], 0.5, unknown_load=True,
+                   switch_goal_m=[0.40, -0.02], switch_at_s=1.0)
+    json.dumps(r, allow_nan=False)
+    assert r["ok"] and r["switch_goal_m"] == [0.40, -0.02] and r["switch_at_s"] == 1.0
+    assert r["hold_error_m"] <= 2e-3  # error to the *new* goal at T + 1 s
+    assert abs(r["estimated_load_kg"] - 0.5) <= 5e-3
+    for key in ("goal_m", "load_kg", "final_position_m", "error_m", "hold_position_m",
+                "joint_limit_violation_rad", "estimated_load_hold_kg"):
+        assert key in r
+
+
+@pytest.mark.parametrize("switch, error", [
+    ([0.9, 0.0], UnreachableGoalError),  # out of reach (0.54 m arm)
+    ([0.52, 0.0], OutsideGridError),  # reachable, outside the trained grid
+])
+def test_switch_goal_unreachable_or_outside_the_grid_is_refused(arm, weights, switch, error):
+    with pytest.raises(error, match="switch goal") as e:
+        run_online(arm, weights, [0.45, 0.0], 0.5, switch_goal_m=switch, switch_at_s=1.0)
+    assert isinstance(e.value, DmpDrakeError) and "\n" not in str(e.value)
+
+
+def test_switch_outside_the_grid_is_allowed_with_extrapolate(arm, weights):
+    # reachable, outside the grid: refused without extrapolate, validated (no run) with it
+    with pytest.raises(UsageError, match="switch time"):
+        run_online(arm, weights, [0.45, 0.0], 0.5, switch_goal_m=[0.52, 0.0],
+                   switch_at_s=-1.0, extrapolate=True)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(switch_goal_m=[0.4, 0.0]), "both"),
+    (dict(load_prior_kg=0.4), "unknown"),
+    (dict(unknown_load=True, encoder_noise_rad=-1.0), "encoder noise"),
+    (dict(unknown_load=True, seed=-3), "seed"),
+])
+def test_run_online_refuses_bad_arguments_with_one_line(arm, weights, kwargs, match):
+    with pytest.raises(UsageError, match=match):
+        run_online(arm, weights, [0.45, 0.0], 0.5, **kwargs)
+
+
+def test_goal_ik_refuses_an_unreachable_goal_at_construction_and_on_change(arm):
+    with pytest.raises(UnreachableGoalError):
+        GoalIK(arm, goal_m=[1.0, 0.0])
+    ik = GoalIK(arm, goal_m=[0.4, 0.0])
+    ctx = ik.CreateDefaultContext()
+    assert np.allclose(ik.goal_output.Eval(ctx), arm.inverse_kinematics([0.4, 0.0]))
+    ik.goal_input.FixValue(ctx, [0.0, 0.9])
+    with pytest.raises(UnreachableGoalError):
+        ik.goal_output.Eval(ctx)
+
+
+# -- the notebook --------------------------------------------------------------------------
+def test_online_notebook_runs_and_asserts_its_numbers():
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    path = ROOT / "notebooks" / "06_online.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    os.environ["DMP_DRAKE_TEST_MODE"] = "1"
+    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+                                     resources={"metadata": {"path": str(path.parent)}})
+    client.execute()
+    outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                      for o in c.get("outputs", []))
+    assert "estimate at T" in outputs
