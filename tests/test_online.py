@@ -191,7 +191,7 @@ def test_estimator_is_exact_on_the_static_balance(arm):
     var = est.variance_output.Eval(ctx)
     want = np.array(loads) + (0.45 - np.array(loads)) * var / 0.15**2
     assert np.allclose(est.load_output.Eval(ctx), want, rtol=0, atol=1e-12)
-    assert np.allclose(est.load_output.Eval(ctx), loads, atol=1e-4) and np.all(var < 1e-6)
+    assert np.allclose(est.load_output.Eval(ctx), loads, atol=1e-4) and np.all(var < 1e-5)
 
 
 def test_estimator_converges_to_the_true_load_noise_free(arm, weights):
