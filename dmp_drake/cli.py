@@ -130,7 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plot", metavar="PNG", help="also save the trajectories as a figure")
     ev.add_argument("--meshcat", action="store_true",
                     help="also replay the rollout in Meshcat on 127.0.0.1 (prints the URL; waits "
-                         "for Enter when run from a terminal)")
+                         "for Enter on a terminal, else serves for --meshcat-seconds)")
+    ev.add_argument("--meshcat-seconds", type=_bounded_float(0.0, 3600.0), default=60.0,
+                    metavar="S", help="without a terminal, keep the Meshcat server up this long")
+    ev.add_argument("--html", metavar="FILE",
+                    help="write the Meshcat recording as a standalone HTML file (opens without "
+                         "a server)")
 
     tr = sub.add_parser("train", help="learn f1 and the f2 grid with PI2", formatter_class=fmt)
     _add_model(tr)
@@ -237,8 +242,9 @@ def cmd_evaluate(args) -> int:
         raise UsageError(f"--goal needs {arm.goal_dims} numbers ({' '.join(arm.axis_names)}) for "
                          f"model {arm.name}, got {goal.size}")
     arm.inverse_kinematics(goal)  # unreachable or past a limit: a clear error
-    if args.plot:
-        _check_writable_file(args.plot)
+    for path in (args.plot, args.html):
+        if path:
+            _check_writable_file(path)
     weights = load_weights(args.weights, arm)
     if not args.extrapolate:
         weights.grid.coefficients(goal, args.load)  # outside the grid: a clear error
@@ -264,21 +270,35 @@ def cmd_evaluate(args) -> int:
         ok=ok, diverged=not ok, time_step_s=engine.time_step)
     if args.plot:
         from .plots import plot_rollout
-        plot_rollout(engine.run_log(batch), engine.arm, goal, config, args.plot)
+        plot_rollout(engine.run_log(batch), engine.arm, goal, config, args.plot,
+                     load_kg=args.load, error_m=result["error_m"],
+                     hold_error_m=result["hold_error_m"])
         result["plot"] = args.plot
     meshcat = None
-    if args.meshcat:
-        meshcat = _animate(engine, batch, config)
-        result["meshcat_url"] = meshcat.web_url()
+    if args.meshcat or args.html:
+        from .view import export_html, new_meshcat, record_rollout
+        meshcat = new_meshcat()
+        record_rollout(meshcat, arm, weights, goal, args.load, hold_s=args.hold,
+                       f2=not args.no_f2)
+        if args.html:
+            export_html(meshcat, args.html)
+            result["html"] = args.html
+        if args.meshcat:
+            result["meshcat_url"] = meshcat.web_url()
     if args.json:
         _print_json(result)
     else:
         _print_evaluation(result, config, args, source)
-    if meshcat is not None and sys.stdin is not None and sys.stdin.isatty():
-        try:
-            input(f"Meshcat: {meshcat.web_url()} (press Enter to quit) ")
-        except (KeyboardInterrupt, EOFError):
-            print()
+    if args.meshcat:
+        args._interrupt_hint = "Meshcat closed"
+        if sys.stdin is not None and sys.stdin.isatty():
+            try:
+                input(f"Meshcat: {meshcat.web_url()} (press Enter to quit) ")
+            except EOFError:
+                print()
+        else:
+            from .view import serve_for
+            serve_for(meshcat, args.meshcat_seconds)
     return 0
 
 
@@ -307,20 +327,6 @@ def _check_writable_file(path) -> None:
         raise OutputError(f"cannot write {path}: folder {folder} is not writable")
 
 
-def _animate(engine, batch, config):
-    """Replay one rollout (single 10 ms run, the engine's finer half) as a Meshcat recording.
-
-    Meshcat listens on 127.0.0.1 only (Drake's default is every interface)."""
-    from pydrake.geometry import Meshcat, MeshcatParams
-    from .diagram import build_diagram
-    meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))
-    rd = build_diagram(engine.arm, 1, config=config, time_step=engine.time_step, meshcat=meshcat)
-    meshcat.StartRecording()
-    rd.run(goals_rad=engine.goal_angles(batch.goals_m), loads_kg=batch.loads_kg,
-           f1_weights=batch.f1, f2_weights=batch.f2, duration_s=engine.simulated_s)
-    meshcat.StopRecording()
-    meshcat.PublishRecording()
-    return meshcat
 
 
 # -- train ------------------------------------------------------------------------------------

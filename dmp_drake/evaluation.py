@@ -323,14 +323,17 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
                 summary["weights"] = display_path(out_dir / "weights" / weights.path.name)
             write_csv(tmp / "rollouts.csv", grid, out)
             atomic_write_text(tmp / "summary.json", dumps_strict(summary, indent=2))
+            finite = np.concatenate([out.error_m[out.ok], out.hold_error_m[out.ok]])
+            vmax_mm = 1e3 * float(finite.max()) if finite.size else 1.0  # one scale for both
             plot_error_surfaces(grid, out.error_m, weights.grid, tmp / "error_surfaces.png",
-                                title="distance to target at T")
+                                title="distance to target at T", vmax_mm=vmax_mm)
             plot_error_surfaces(grid, out.hold_error_m, weights.grid,
                                 tmp / "hold_error_surfaces.png",
-                                title="distance to target at T + 1 s")
+                                title="distance to target at T + 1 s", vmax_mm=vmax_mm)
             plot_error_vs_load(grid, out, tmp / "error_vs_load.png")
             if curves is not None:
-                plot_learning_curves(curves, tmp / "learning_curves.png")
+                plot_learning_curves(curves, tmp / "learning_curves.png",
+                                     loads_kg=weights.grid.loads_kg)
             atomic_write_text(tmp / "report.md", report(summary, seconds))
             summary["files"] = sorted(p.name for p in tmp.iterdir() if not p.name.startswith("."))
             staged.commit()

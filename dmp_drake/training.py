@@ -442,7 +442,8 @@ class Trainer:
             atomic_write(self.out_dir / f"{self.name}_curves.npz",
                          lambda f: np.savez(f, **curves))
             from .plots import plot_learning_curves
-            plot_learning_curves(curves, self.out_dir / f"{self.name}_learning_curves.png")
+            plot_learning_curves(curves, self.out_dir / f"{self.name}_learning_curves.png",
+                                 loads_kg=self.grid.loads_kg)
         if self.checkpoint_path.exists():
             self.checkpoint_path.unlink()
         return weights

@@ -307,13 +307,11 @@ def test_a_bug_shows_its_traceback_and_exit_1(monkeypatch, capsys):
 
 def test_meshcat_listens_on_loopback_only():
     from dmp_drake.arm import load_model
-    from dmp_drake.cli import _animate
-    from dmp_drake.engine import Batch, RolloutEngine
+    from dmp_drake.view import new_meshcat, record_rollout
     from dmp_drake.weights import load_weights
-    w = load_weights()
-    engine = RolloutEngine(arm=load_model("planar2"), bank_size=1, config=w.config, hold_s=0.0)
-    meshcat = _animate(engine, Batch(np.array([[0.4, 0.0]]), 0.4, w.f1,
-                                     w.mixed_f2((0.4, 0.0), 0.4)), w.config)
+    arm = load_model("planar2")
+    meshcat = new_meshcat()
+    record_rollout(meshcat, arm, load_weights(None, arm), (0.4, 0.0), 0.4, hold_s=0.0)
     port = meshcat.port()
     assert meshcat.web_url() == f"http://127.0.0.1:{port}"
     listening = []
