@@ -23,6 +23,7 @@ import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.multibody.tree import ForceElementIndex, RevoluteSpring
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain
 
 from .arm import ArmModel, parse_into
@@ -41,7 +42,7 @@ DEFAULT_TIME_STEP_S = 0.01
 DEFAULT_ESTIMATOR_PERIOD_S = 0.04
 
 #: Time constant of the DMP's goal filter when the goal is a signal (see ``DmpSystem``).
-DEFAULT_GOAL_TIME_CONSTANT_S = 0.1
+DEFAULT_GOAL_TIME_CONSTANT_S = 0.03
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,15 @@ class RolloutDiagram:
                           for n in self.arm.joint_names])
         self._order = np.array(order)
         self._loads = [self.plant.GetBodyByName(self.arm.load_body, inst) for inst in self.instances]
+        # springs whose k differs from the model file's (a plant that is not the model the
+        # controller believes in, ArmModel.with_plant_scales): set in every run's context
+        self._springs = []
+        for i in range(self.plant.num_force_elements()):
+            element = self.plant.get_force_element(ForceElementIndex(i))
+            if isinstance(element, RevoluteSpring) and element.model_instance() in self.instances:
+                j = self.arm.joint_names.index(element.joint().name())
+                if element.default_stiffness() != self.arm.stiffness[j]:
+                    self._springs.append((element, self.arm.stiffness[j]))
 
     def set_accuracy(self, accuracy: float, integrator: str = "radau3") -> None:
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
@@ -198,6 +208,8 @@ class RolloutDiagram:
         self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(1, dofs, -1))
         self.mixer.set_coefficients(mix_ctx, [1.0])
         plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
+        for spring, k in self._springs:
+            spring.SetStiffness(plant_ctx, k)
         loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
         for body, m in zip(self._loads, loads):
             body.SetMass(plant_ctx, float(m))
@@ -259,6 +271,8 @@ class RolloutDiagram:
                                    float(self.online.encoder_noise_rad),
                                    np.arange(n) if seeds is None else seeds)
         plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
+        for spring, k in self._springs:
+            spring.SetStiffness(plant_ctx, k)
         for body, m in zip(self._loads, loads):
             body.SetMass(plant_ctx, float(m))
         q0 = np.empty(self.plant.num_positions())
@@ -305,7 +319,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     a number gives a discrete SAP plant and discrete DMP updates of the same period.
     The Mixer holds one node: ``RolloutDiagram.run`` takes each arm's f2 already mixed (the
     mixture of K nodes is the f2 of the mixed weights; a K-node Mixer is wired by hand in
-    ``notebooks/compose_dmp.ipynb``). ``meshcat`` adds a MeshcatVisualizer. Gear and drive states are logged every
+    ``notebooks/02_compose_dmp.ipynb``). ``meshcat`` adds a MeshcatVisualizer. Gear and drive states are logged every
     ``log_period_s`` (default: the time step, or 5 ms for continuous runs).
 
     Joint limits are declared in the model file but, by default, *not* enforced by the plant:
@@ -443,10 +457,13 @@ def add_compliant_arms(plant, arm: ArmModel, n_arms: int = 1, *,
     plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
     instances = [parse_into(plant, arm.model_file, f"arm{i}" if n_arms > 1 else "")
                  for i in range(n_arms)]
-    if not enforce_joint_limits:
-        for inst in instances:
-            for name in arm.joint_names:
-                plant.GetJointByName(name, inst).set_position_limits([-np.inf], [np.inf])
+    for inst in instances:
+        for name, c in zip(arm.joint_names, arm.damping):
+            joint = plant.GetJointByName(name, inst)
+            if joint.default_damping() != c:  # a plant whose damper differs from the file's
+                joint.set_default_damping(c)
+            if not enforce_joint_limits:
+                joint.set_position_limits([-np.inf], [np.inf])
     return instances
 
 
