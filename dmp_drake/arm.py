@@ -156,6 +156,23 @@ class ArmModel:
     def __setstate__(self, state):
         self.__dict__.update(state)
 
+    def with_plant_scales(self, k_scale=1.0, c_scale=1.0) -> "ArmModel":
+        """This arm with its springs' k and dampers' c scaled (one number or one per joint):
+        a *plant* that differs from the model a controller was trained on. Kinematics, masses
+        and gravity are unchanged; the builder applies the scaled k and c to the plant."""
+        k_s = np.broadcast_to(np.asarray(k_scale, dtype=float), (self.n_joints,))
+        c_s = np.broadcast_to(np.asarray(c_scale, dtype=float), (self.n_joints,))
+        for what, v in (("k", k_s), ("c", c_s)):
+            if not np.all(np.isfinite(v)) or np.any(v < 0.5) or np.any(v > 2.0):
+                raise ModelError(f"plant {what} scales must lie in [0.5, 2], got {v.tolist()}")
+        if np.all(k_s == 1.0) and np.all(c_s == 1.0):
+            return self
+        from dataclasses import replace
+        label = ",".join(f"{v:g}" for v in k_s) + ";" + ",".join(f"{v:g}" for v in c_s)
+        return replace(self, name=f"{self.name}[k,c x {label}]",
+                       stiffness=tuple(float(k * s) for k, s in zip(self.stiffness, k_s)),
+                       damping=tuple(float(c * s) for c, s in zip(self.damping, c_s)))
+
     def fingerprint(self) -> str:
         """sha256 of everything physical (joints, masses, geometry, gravity, start) and the
         trained grid: weights record it, and weights of another fingerprint are refused."""

@@ -94,6 +94,25 @@ def _executor(args):
     return None, args.workers, (lambda: None)
 
 
+def _add_plant_scales(p) -> None:
+    for what, name in (("k", "spring stiffness"), ("c", "damping")):
+        p.add_argument(f"--plant-{what}-scale", type=_bounded_float(0.5, 2.0), nargs="+",
+                       default=None, metavar="S",
+                       help=f"the plant's {name} is S x the model's (one number, or one per "
+                            "joint; 0.5..2): the controller keeps its model")
+
+
+def _plant(arm, args):
+    k = getattr(args, "plant_k_scale", None)
+    c = getattr(args, "plant_c_scale", None)
+    for flag, v in (("--plant-k-scale", k), ("--plant-c-scale", c)):
+        if v is not None and len(v) not in (1, arm.n_joints):
+            from .errors import UsageError
+            raise UsageError(f"{flag} takes 1 or {arm.n_joints} numbers for {arm.name}, "
+                             f"got {len(v)}")
+    return arm.with_plant_scales(1.0 if k is None else k, 1.0 if c is None else c)
+
+
 def _add_model(p) -> None:
     from .arm import BUILTIN_MODELS, DEFAULT_MODEL
     p.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME_OR_PATH",
@@ -126,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"seconds after T at which the hold error is measured, 0..{MAX_HOLD_S:g}")
     ev.add_argument("--extrapolate", action="store_true",
                     help="allow goals/loads outside the trained grid (f2 extrapolated)")
+    _add_plant_scales(ev)
     ev.add_argument("--json", action="store_true", help="print one strict JSON object")
     ev.add_argument("--plot", metavar="PNG", help="also save the trajectories as a figure")
     ev.add_argument("--meshcat", action="store_true",
@@ -173,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's evaluation: 1,430 rollouts, Fig. 3, summary",
                         formatter_class=fmt)
     _add_model(rp)
+    _add_plant_scales(rp)
     rp.add_argument("--out", default="results",
                     help="output folder: replaced whole at the end, never mixed with an older set")
     _add_weights(rp)
@@ -207,6 +228,19 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
                     help="seed of the random goals and loads")
     _add_weights(be)
+
+    ro = sub.add_parser("robustness", formatter_class=fmt,
+                        help="error against spring, damper and load errors of the plant")
+    _add_model(ro)
+    _add_weights(ro)
+    ro.add_argument("--json", action="store_true", help="print the sweep as strict JSON")
+    ro.add_argument("--out", default="results/robustness",
+                    help="folder for robustness.json and robustness.png")
+    ro.add_argument("--goals", type=_bounded_int(1, 100), default=5,
+                    help="goals (the grid's corners first, then random interior ones)")
+    ro.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
+                    help="seed of the interior goals")
+    _add_workers(ro)
 
     co = sub.add_parser("compliance", formatter_class=fmt,
                         help="collision study: passive springs vs a stiff arm vs active "
@@ -256,7 +290,8 @@ def cmd_evaluate(args) -> int:
         f2 = np.zeros_like(f2)
     if not np.all(np.isfinite(f2)):
         raise UsageError("the extrapolated f2 is not finite; the goal or load is too far out")
-    engine = RolloutEngine(arm=arm, bank_size=1, config=config, hold_s=args.hold)
+    plant = _plant(arm, args)
+    engine = RolloutEngine(arm=plant, bank_size=1, config=config, hold_s=args.hold)
     batch = Batch(goal[None], args.load, f1, f2)
     out = engine.run(batch)
     ok = bool(out.ok[0])
@@ -267,7 +302,9 @@ def cmd_evaluate(args) -> int:
         hold_s=args.hold, hold_position_m=out.hold_position_m[0].tolist(),
         hold_error_m=float(out.hold_error_m[0]),
         joint_limit_violation_rad=float(out.joint_limit_violation_rad[0]),
-        ok=ok, diverged=not ok, time_step_s=engine.time_step)
+        ok=ok, diverged=not ok, time_step_s=engine.time_step,
+        plant_k_scale=[k / k0 for k, k0 in zip(plant.stiffness, arm.stiffness)],
+        plant_c_scale=[c / c0 for c, c0 in zip(plant.damping, arm.damping)])
     if args.plot:
         from .plots import plot_rollout
         plot_rollout(engine.run_log(batch), engine.arm, goal, config, args.plot,
@@ -309,6 +346,11 @@ def _print_evaluation(result, config, args, source) -> None:
     if result["diverged"]:
         print("  the rollout diverged (no result)")
         return
+    scales = [(w, v) for w, v in (("k", result.get("plant_k_scale")), ("c", result.get("plant_c_scale")))
+              if v and any(abs(x - 1.0) > 0 for x in v)]
+    if scales:
+        print("  plant differs from the model: " + ", ".join(
+            f"{w} x {' '.join(f'{x:g}' for x in v)}" for w, v in scales))
     rows = [(f"at T = {config.duration_s:g} s:", result["final_position_m"], result["error_m"]),
             (f"at T + {args.hold:g} s:", result["hold_position_m"], result["hold_error_m"])]
     width = max(len(r[0]) for r in rows)
@@ -402,6 +444,7 @@ def cmd_reproduce(args) -> int:
     from .training import PROTOCOLS, Trainer
     from .weights import load_weights
     arm = load_model(args.model)
+    plant = _plant(arm, args)
     step_m = arm.evaluation_step_m if args.step_mm is None else args.step_mm / 1e3
     loads = arm.evaluation_loads_kg if args.loads is None else args.loads
     if not args.retrain:
@@ -426,7 +469,8 @@ def cmd_reproduce(args) -> int:
     executor, workers, close = _executor(args)
     try:
         summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
-                            workers=workers, executor=executor, train=train, verify=args.verify)
+                            workers=workers, executor=executor, train=train, verify=args.verify,
+                            plant=plant)
     finally:
         close()
     print(table(summary))
@@ -472,6 +516,34 @@ def cmd_bench(args) -> int:
     return 0 if r["agree"] else 1
 
 
+# -- robustness -------------------------------------------------------------------------------
+def cmd_robustness(args) -> int:
+    from .arm import load_model
+    from .files import OutputLock, atomic_write_text, dumps_strict
+    from .robustness import plot_sweep, sweep
+    from .weights import load_weights
+    arm = load_model(args.model)
+    weights = load_weights(args.weights, arm)
+    out = Path(args.out)
+    with OutputLock(out, what="robustness"):
+        _check_writable_dir(out)
+        result = sweep(arm, weights, n_goals=args.goals, workers=args.workers, seed=args.seed,
+                       progress=_progress_line("robustness"))
+        atomic_write_text(out / "robustness.json", dumps_strict(result, indent=2))
+        plot_sweep(result, out / "robustness.png")
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{'vary':<6} {'k x':>5} {'c x':>5} {'load err':>8}  {'max at T [mm]':>13}  "
+              f"{'at T + 1 s [mm]':>15}")
+        for r in result["rows"]:
+            print(f"{r['vary']:<6} {r['k_scale']:>5.2f} {r['c_scale']:>5.2f} "
+                  f"{100 * r['load_error']:>7.0f}%  {1e3 * r['max_error_m']:>13.2f}  "
+                  f"{1e3 * r['max_hold_error_m']:>15.2f}")
+        print(f"wrote {out}/: robustness.json, robustness.png")
+    return 0
+
+
 # -- compliance -------------------------------------------------------------------------------
 def cmd_compliance(args) -> int:
     from .arm import load_model
@@ -515,7 +587,7 @@ def _progress_line(what: str):
 
 # -- entry point ------------------------------------------------------------------------------
 HANDLERS = {"evaluate": cmd_evaluate, "train": cmd_train, "reproduce": cmd_reproduce,
-            "bench": cmd_bench, "compliance": cmd_compliance}
+            "bench": cmd_bench, "compliance": cmd_compliance, "robustness": cmd_robustness}
 
 
 def main(argv=None) -> int:

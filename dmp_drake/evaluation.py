@@ -285,15 +285,17 @@ def learning_curves_of(weights: TrainedWeights) -> dict | None:
 
 def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.010,
               loads_kg=EVAL_LOADS_KG, workers=None, train=None, executor=None,
-              verify: int = 0) -> dict:
+              verify: int = 0, plant=None) -> dict:
     """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
 
     Everything is checked before the first rollout (grid step, loads, learning curves, that
     ``out_dir`` can be owned and written); the files are written into a temporary folder
     beside ``out_dir`` and swapped into place at the end, so ``out_dir`` holds the previous
     complete set or the new one, never a mix. ``train(folder) -> TrainedWeights`` (for
-    ``--retrain``) trains into ``out_dir/weights`` first. Returns the summary.
+    ``--retrain``) trains into ``out_dir/weights`` first. ``plant``: the arm the rollouts run
+    on when it differs from the model (``arm.with_plant_scales``). Returns the summary.
     """
+    plant = arm if plant is None else plant
     from .engine import check_workers
     from .plots import plot_error_surfaces, plot_error_vs_load, plot_learning_curves
     if executor is None:
@@ -311,12 +313,14 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
                 grid = evaluation_grid(weights, step_m, loads_kg)
                 curves = learning_curves_of(weights)
             t0 = time.perf_counter()
-            out = evaluate(weights, grid, arm, workers=workers, executor=executor)
+            out = evaluate(weights, grid, plant, workers=workers, executor=executor)
             seconds = time.perf_counter() - t0
             summary = summarise(weights, grid, out, arm)
+            summary["plant_k_scale"] = [k / k0 for k, k0 in zip(plant.stiffness, arm.stiffness)]
+            summary["plant_c_scale"] = [c / c0 for c, c0 in zip(plant.damping, arm.damping)]
             summary["evaluation_seconds"] = round(seconds, 2)
             t1 = time.perf_counter()
-            summary["verified"] = verify_worst(arm, weights, grid, out, verify)
+            summary["verified"] = verify_worst(plant, weights, grid, out, verify)
             if summary["verified"] is not None:
                 summary["verified"]["seconds"] = round(time.perf_counter() - t1, 1)
             if train is not None:  # the weights now live in out_dir/weights

@@ -190,3 +190,34 @@ def test_weights_of_a_3d_grid_round_trip(tmp_path, art3):
     np.testing.assert_array_equal(back.f2, w.f2)
     with pytest.raises(WeightsError):
         load_weights(path, load_model("planar2"))
+
+
+@pytest.mark.slow
+def test_a_stiffer_or_softer_plant_rests_where_its_own_spring_balance_says():
+    """Mismatch (issue 13): the plant's k is 0.9 or 1.2 x the model's; the gear rests where
+    the learned f2 puts it, the link where s k (q - theta) = G(theta) holds, within 0.2 mm."""
+    from dmp_drake import equations as eq
+    arm = load_model("planar2")
+    w = load_weights(None, arm)
+    goal, load = np.array([0.42, 0.01]), 0.5
+    f2 = w.mixed_f2(goal, load)
+    for s in (0.9, 1.2):
+        plant = arm.with_plant_scales(s, 1.0)
+        assert plant.stiffness == (10 * s, 10 * s) and plant.damping == arm.damping
+        rd = build_diagram(plant, 1, config=w.config)
+        log = rd.run(goals_rad=arm.inverse_kinematics(goal)[None], loads_kg=[load],
+                     f1_weights=w.f1[None], f2_weights=f2[None], duration_s=20.0)
+        q = log.gear[-1, 0]
+        np.testing.assert_allclose(q, arm.inverse_kinematics(goal) + eq.steady_state_offset(
+            f2[:, -1], alpha_z=w.config.alpha_z, beta_z=w.config.beta_z), atol=1e-6)
+        th = q.copy()
+        for _ in range(50):  # Newton on s k (q - theta) = G(theta), the analytic gravity
+            r = 10 * s * (q - th) - planar_gravity(th, L1, L2, load)
+            jac = np.column_stack([(10 * s * (q - th - 1e-7 * e) - planar_gravity(
+                th + 1e-7 * e, L1, L2, load) - r) / 1e-7 for e in np.eye(2)])
+            th = th - np.linalg.solve(jac, r)
+        ee = plant.forward_kinematics(log.drive[-1, 0])
+        assert 1e3 * np.linalg.norm(ee - planar_fk(th, L1, L2)) < 0.2
+        assert 1e3 * np.linalg.norm(ee - goal) > 5  # the mismatch costs millimetres
+    with pytest.raises(ModelError, match=r"\[0.5, 2\]"):
+        arm.with_plant_scales(0.1)

@@ -291,6 +291,12 @@ def test_a_closed_stdout_ends_quietly():
     (["train", "--workers", "1000"], "must lie in [1,"),
     (["train", "--f2-updates", "0"], "must lie in [1,"),
     (["train", "--seed", "-1"], "must lie in [0,"),
+    (["evaluate", "--goal", "0.4", "0", "--load", "0.4", "--plant-k-scale", "0"], "must lie in [0.5, 2]"),
+    (["reproduce", "--plant-c-scale", "nan"], "must be finite"),
+    (["reproduce", "--plant-k-scale", "1", "1", "1"], "takes 1 or 2 numbers"),
+    (["evaluate", "--goal", "0.4", "0", "0", "--load", "0.4"], "--goal needs 2 numbers"),
+    (["evaluate", "--model", "nope", "--goal", "0.4", "0", "--load", "0.4"], "built-in name"),
+    (["robustness", "--goals", "0"], "must lie in [1,"),
 ])
 def test_bounds_are_the_same_for_every_command(args, words):
     p = cli(*args)
