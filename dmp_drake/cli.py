@@ -113,6 +113,11 @@ def _plant(arm, args):
     return arm.with_plant_scales(1.0 if k is None else k, 1.0 if c is None else c)
 
 
+def _add_encoder_noise(p) -> None:
+    p.add_argument("--encoder-noise", type=_bounded_float(0.0, 0.1), default=0.0, metavar="RAD",
+                   help="std of the drive-side encoder noise the load estimator sees, per sample")
+
+
 def _add_model(p) -> None:
     from .arm import BUILTIN_MODELS, DEFAULT_MODEL
     p.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME_OR_PATH",
@@ -146,6 +151,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--extrapolate", action="store_true",
                     help="allow goals/loads outside the trained grid (f2 extrapolated)")
     _add_plant_scales(ev)
+    ev.add_argument("--unknown-load", action="store_true",
+                    help="hide the load from the controller: f2 is mixed inside the Diagram for "
+                         "the load estimated from the spring deflection (the plant carries --load)")
+    ev.add_argument("--load-prior", type=_bounded_float(0.0, 100.0, lo_open=True), metavar="KG",
+                    help="the estimator's prior (default: the middle of the trained loads)")
+    _add_encoder_noise(ev)
+    ev.add_argument("--switch-goal", nargs="+", type=_finite, metavar="X",
+                    help="change the goal to this one while the arm moves (errors are then "
+                         "measured to it); needs --switch-at")
+    ev.add_argument("--switch-at", type=_bounded_float(0.0, 3600.0), metavar="S",
+                    help="time of the goal switch, s")
+    ev.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
+                    help="seed of the encoder noise")
     ev.add_argument("--json", action="store_true", help="print one strict JSON object")
     ev.add_argument("--plot", metavar="PNG", help="also save the trajectories as a figure")
     ev.add_argument("--meshcat", action="store_true",
@@ -194,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=fmt)
     _add_model(rp)
     _add_plant_scales(rp)
+    rp.add_argument("--unknown-load", action="store_true",
+                    help="every rollout with its load hidden from the controller (estimated "
+                         "online from the springs, f2 mixed inside the Diagram)")
+    _add_encoder_noise(rp)
     rp.add_argument("--out", default="results",
                     help="output folder: replaced whole at the end, never mixed with an older set")
     _add_weights(rp)
@@ -283,9 +305,14 @@ def cmd_evaluate(args) -> int:
     if not args.extrapolate:
         weights.grid.coefficients(goal, args.load)  # outside the grid: a clear error
     config = weights.config
+    source = display_path(weights.path)
+    online = args.unknown_load or args.switch_goal is not None or args.switch_at is not None
+    if not args.unknown_load and (args.load_prior is not None or args.encoder_noise > 0):
+        raise UsageError("--load-prior and --encoder-noise need --unknown-load")
+    if online:
+        return _evaluate_online(args, arm, weights, goal, source)
     f1 = weights.f1
     f2 = weights.mixed_f2(goal, args.load, extrapolate=True)
-    source = display_path(weights.path)
     if args.no_f2:
         f2 = np.zeros_like(f2)
     if not np.all(np.isfinite(f2)):
@@ -336,6 +363,38 @@ def cmd_evaluate(args) -> int:
         else:
             from .view import serve_for
             serve_for(meshcat, args.meshcat_seconds)
+    return 0
+
+
+def _evaluate_online(args, arm, weights, goal, source) -> int:
+    from .errors import UsageError
+    from .online import run_online
+    for flag in ("plant_k_scale", "plant_c_scale", "plot", "html"):
+        if getattr(args, flag):
+            raise UsageError(f"--{flag.replace('_', '-')} does not combine with --unknown-load or "
+                             "--switch-goal (yet)")
+    if args.meshcat or args.no_f2:
+        raise UsageError("--meshcat and --no-f2 do not combine with --unknown-load or "
+                         "--switch-goal (yet)")
+    if args.switch_goal is not None and len(args.switch_goal) != arm.goal_dims:
+        raise UsageError(f"--switch-goal needs {arm.goal_dims} numbers for {arm.name}")
+    result = run_online(arm, weights, goal, args.load, unknown_load=args.unknown_load,
+                        load_prior_kg=args.load_prior, encoder_noise_rad=args.encoder_noise,
+                        switch_goal_m=args.switch_goal, switch_at_s=args.switch_at,
+                        hold_s=args.hold, seed=args.seed, extrapolate=args.extrapolate)
+    result["weights"] = source
+    if args.json:
+        _print_json(result)
+        return 0
+    args.no_f2 = False
+    _print_evaluation(result, weights.config, args, source)
+    if result["switch_goal_m"] is not None:
+        g = ", ".join(f"{v:.4f}" for v in result["switch_goal_m"])
+        print(f"  goal switched to ({g}) m at t = {result['switch_at_s']:g} s; errors are to it")
+    if result["unknown_load"]:
+        print(f"  load hidden from the controller: estimate {result['estimated_load_kg']:.4f} kg "
+              f"at T, {result['estimated_load_hold_kg']:.4f} kg at T + {args.hold:g} s "
+              f"(true {args.load:.4f} kg, prior {result['load_prior_kg']:.3f} kg)")
     return 0
 
 
@@ -468,9 +527,15 @@ def cmd_reproduce(args) -> int:
         weights = load_weights(args.weights, arm)
     executor, workers, close = _executor(args)
     try:
+        if args.unknown_load and (plant is not arm or executor is not None):
+            raise UsageError("--unknown-load does not combine with --plant-*-scale or "
+                             "--scheduler (yet)")
+        if not args.unknown_load and args.encoder_noise > 0:
+            raise UsageError("--encoder-noise needs --unknown-load")
         summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
                             workers=workers, executor=executor, train=train, verify=args.verify,
-                            plant=plant)
+                            plant=plant, unknown_load=args.unknown_load,
+                            encoder_noise_rad=args.encoder_noise)
     finally:
         close()
     print(table(summary))
@@ -478,6 +543,9 @@ def cmd_reproduce(args) -> int:
           f"{1e3 * summary['max_hold_error_m']:.3f} mm, largest joint-limit violation "
           f"{summary['max_joint_limit_violation_rad']:.2e} rad ({summary['rollouts']} rollouts in "
           f"{summary['evaluation_seconds']:.1f} s); paper: <= 10 mm, target: <= 2 mm")
+    if summary.get("unknown_load"):
+        print(f"load hidden from the controller (encoder noise {summary['encoder_noise_rad']:g} "
+              f"rad): largest |estimate - load| at T {1e3 * summary['max_load_estimate_error_kg']:.2f} g")
     v = summary.get("verified")
     if v:
         print(f"verified on the continuous reference ({v['integrator']}, accuracy {v['accuracy']:g}), the "

@@ -285,7 +285,8 @@ def learning_curves_of(weights: TrainedWeights) -> dict | None:
 
 def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.010,
               loads_kg=EVAL_LOADS_KG, workers=None, train=None, executor=None,
-              verify: int = 0, plant=None) -> dict:
+              verify: int = 0, plant=None, unknown_load: bool = False,
+              encoder_noise_rad: float = 0.0) -> dict:
     """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
 
     Everything is checked before the first rollout (grid step, loads, learning curves, that
@@ -313,14 +314,29 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
                 grid = evaluation_grid(weights, step_m, loads_kg)
                 curves = learning_curves_of(weights)
             t0 = time.perf_counter()
-            out = evaluate(weights, grid, plant, workers=workers, executor=executor)
+            if unknown_load:
+                from .online import evaluate_unknown_load, summarise_unknown_load
+                out = evaluate_unknown_load(arm, weights, grid.goals_m, grid.loads_kg,
+                                            encoder_noise_rad=encoder_noise_rad, workers=workers)
+            else:
+                out = evaluate(weights, grid, plant, workers=workers, executor=executor)
             seconds = time.perf_counter() - t0
             summary = summarise(weights, grid, out, arm)
+            summary["unknown_load"] = bool(unknown_load)
+            if unknown_load:
+                hidden = summarise_unknown_load(grid.goals_m, grid.loads_kg, out)
+                summary["encoder_noise_rad"] = encoder_noise_rad
+                summary["max_load_estimate_error_kg"] = hidden["max_load_estimate_error_kg"]
+                summary["max_load_estimate_hold_error_kg"] = hidden[
+                    "max_load_estimate_hold_error_kg"]
             summary["plant_k_scale"] = [k / k0 for k, k0 in zip(plant.stiffness, arm.stiffness)]
             summary["plant_c_scale"] = [c / c0 for c, c0 in zip(plant.damping, arm.damping)]
             summary["evaluation_seconds"] = round(seconds, 2)
             t1 = time.perf_counter()
-            summary["verified"] = verify_worst(plant, weights, grid, out, verify)
+            # the exact reference re-runs the feed-forward rollouts; with the load hidden there
+            # is no continuous twin of the estimator here, so nothing is verified
+            summary["verified"] = None if unknown_load else verify_worst(plant, weights, grid,
+                                                                         out, verify)
             if summary["verified"] is not None:
                 summary["verified"]["seconds"] = round(time.perf_counter() - t1, 1)
             if train is not None:  # the weights now live in out_dir/weights

@@ -115,3 +115,27 @@ def test_train_with_cmaes_and_an_f1_from_a_demonstration(tmp_path):
     assert meta["protocol"]["optimizer"] == "cmaes" and meta["model"]["name"] == "planar2"
     bad = run("train", "--f1-from-demo", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "x"))
     assert bad.returncode == 2 and "does not exist" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_evaluate_with_the_load_hidden_and_a_goal_switch(tmp_path):
+    p = run("evaluate", "--goal", "0.33", "0.02", "--load", "0.57", "--unknown-load",
+            "--encoder-noise", "1e-4", "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert abs(r["estimated_load_kg"] - 0.57) < 0.01 and r["error_m"] < 2e-3
+    p = run("evaluate", "--goal", "0.30", "0.04", "--load", "0.4", "--switch-goal", "0.45",
+            "-0.03", "--switch-at", "1.0", "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout)
+    assert r["switch_goal_m"] == [0.45, -0.03] and r["switch_at_s"] == 1.0
+    assert r["hold_error_m"] < 3e-3  # to the new goal (the 2 mm target is not met everywhere)
+    p = run("evaluate", "--goal", "0.30", "0.04", "--load", "0.4", "--switch-goal", "0.6",
+            "0.0", "--switch-at", "1.0")
+    assert p.returncode == 2 and "switch goal" in p.stderr and "Traceback" not in p.stderr
+    out = tmp_path / "hidden"
+    p = run("reproduce", "--out", str(out), "--unknown-load", "--step-mm", "50", "--loads",
+            "0.3", "0.6", "--workers", "1")
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["unknown_load"] is True and s["max_load_estimate_error_kg"] < 0.01
+    assert s["max_error_m"] < 2e-3 and s["verified"] is None
