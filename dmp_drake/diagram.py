@@ -207,16 +207,7 @@ class RolloutDiagram:
         mix_ctx = self.mixer.GetMyMutableContextFromRoot(root)
         self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(1, dofs, -1))
         self.mixer.set_coefficients(mix_ctx, [1.0])
-        plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
-        for spring, k in self._springs:
-            spring.SetStiffness(plant_ctx, k)
-        loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
-        for body, m in zip(self._loads, loads):
-            body.SetMass(plant_ctx, float(m))
-        q0 = np.empty(self.plant.num_positions())
-        q0[self._order.ravel()] = start
-        self.plant.SetPositions(plant_ctx, q0)
-        self.plant.SetVelocities(plant_ctx, np.zeros(self.plant.num_velocities()))
+        self._reset_plant(root, np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,)), start)
         for logger in (self.gear_logger, self.drive_logger):
             logger.FindMutableLog(root).Clear()
         sim.Initialize()
@@ -270,15 +261,7 @@ class RolloutDiagram:
             self.encoder.set_noise(self.encoder.GetMyMutableContextFromRoot(root),
                                    float(self.online.encoder_noise_rad),
                                    np.arange(n) if seeds is None else seeds)
-        plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
-        for spring, k in self._springs:
-            spring.SetStiffness(plant_ctx, k)
-        for body, m in zip(self._loads, loads):
-            body.SetMass(plant_ctx, float(m))
-        q0 = np.empty(self.plant.num_positions())
-        q0[self._order.ravel()] = start
-        self.plant.SetPositions(plant_ctx, q0)
-        self.plant.SetVelocities(plant_ctx, np.zeros(self.plant.num_velocities()))
+        self._reset_plant(root, loads, start)
         loggers = [self.gear_logger, self.drive_logger]
         if self.estimate_logger is not None:
             loggers.append(self.estimate_logger)
@@ -291,6 +274,18 @@ class RolloutDiagram:
             est = self.estimate_logger.FindLog(root).data().T
             log.load_estimate, log.load_variance = est[:, :n].copy(), est[:, n:].copy()
         return log
+
+    def _reset_plant(self, root, loads, start) -> None:
+        """The plant at rest in the start posture, with this run's loads (and spring k)."""
+        plant_ctx = self.plant.GetMyMutableContextFromRoot(root)
+        for spring, k in self._springs:
+            spring.SetStiffness(plant_ctx, k)
+        for body, m in zip(self._loads, loads):
+            body.SetMass(plant_ctx, float(m))
+        q0 = np.empty(self.plant.num_positions())
+        q0[self._order.ravel()] = start
+        self.plant.SetPositions(plant_ctx, q0)
+        self.plant.SetVelocities(plant_ctx, np.zeros(self.plant.num_velocities()))
 
     def _read_logs(self, root) -> RolloutLog:
         n, j = self.n_arms, self.arm.n_joints
