@@ -30,7 +30,8 @@ from .arm import ArmModel, parse_into
 from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
-                      LoadEstimator, Mixer, MixingCoefficients)
+                      LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
+                      RestOffsetCorrection, StepTorque)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
 #: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
@@ -40,6 +41,9 @@ DEFAULT_TIME_STEP_S = 0.01
 #: Period of the load estimator (and of the encoder model): a multiple of both steps of the
 #: engine's Richardson pair (10 and 20 ms), so both runs sample the arm at the same instants.
 DEFAULT_ESTIMATOR_PERIOD_S = 0.04
+
+#: Prior variance of the identifier's m when the load is known (adapt without estimate_load).
+KNOWN_LOAD_VARIANCE_KG2 = 1e-12
 
 #: Time constant of the DMP's goal filter when the goal is a signal (see ``DmpSystem``).
 DEFAULT_GOAL_TIME_CONSTANT_S = 0.03
@@ -72,6 +76,18 @@ class OnlineOptions:
     estimator_sigma: float = 1e-3
     estimator_ignore_before_s: float = 0.0
     goal_switch: bool = True  # False: goals are constant per rollout (a faster Diagram)
+    # self-calibration (issue 13): a PlantIdentifier (m, k, c) replaces the LoadEstimator and a
+    # RestOffsetCorrection is added to the mixed f2 (implies the load is estimated)
+    # (with estimate_load False the true load is the identifier's m, known: k and c are then
+    # identifiable absolutely; hidden, only k / m and c / m are -- see docs/adapt)
+    adapt: bool = False
+    adapt_k_rel_std: float = 0.02  # picks the scale of (m, k, c) the data leave open
+    adapt_c_rel_std: float = 0.3
+    adapt_load_std_kg: float = 1.0  # the m prior: weak (the data fix m / k)
+    identify_until_s: float | None = None  # None: identify for the whole rollout
+    # a known external torque on every arm's drive side from probe_at_s (stiffness probes)
+    probe_torque_nm: tuple | None = None
+    probe_at_s: float = float("inf")
 
     @classmethod
     def from_weights(cls, weights, **kwargs) -> "OnlineOptions":
@@ -96,6 +112,8 @@ class RolloutLog:
     drive_velocity: np.ndarray
     load_estimate: np.ndarray | None = None  # (n_samples, n_arms) kg, online Diagrams only
     load_variance: np.ndarray | None = None  # (n_samples, n_arms) kg^2
+    stiffness_estimate: np.ndarray | None = None  # (n_samples, n_arms, n_joints), adapt only
+    damping_estimate: np.ndarray | None = None
 
     def index_at(self, t_s: float) -> int:
         """Index of the sample at ``t_s`` (which must lie on the sample grid)."""
@@ -130,6 +148,10 @@ class RolloutLog:
             out.load_estimate = 2 * self.load_estimate[::2][:n] - coarse.load_estimate[:n]
             # the variance is not a trajectory of the plant: report the fine run's
             out.load_variance = self.load_variance[::2][:n].copy()
+        for name in ("stiffness_estimate", "damping_estimate"):
+            f, c = getattr(self, name), getattr(coarse, name)
+            if f is not None and c is not None:
+                setattr(out, name, 2 * f[::2][:n] - c[:n])
         return out
 
 
@@ -157,6 +179,9 @@ class RolloutDiagram:
     estimator: LoadEstimator | None = None
     encoder: EncoderNoise | None = None
     estimate_logger: object = None
+    identifier: PlantIdentifier | None = None  # adapt: also the ``estimator`` (same ports)
+    correction: RestOffsetCorrection | None = None
+    plant_arm: ArmModel | None = None  # the simulated arm when it is not ``arm`` (the model)
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
     _loads: list = field(default=None, repr=False)  # the load body of each arm
 
@@ -175,12 +200,13 @@ class RolloutDiagram:
         # springs whose k differs from the model file's (a plant that is not the model the
         # controller believes in, ArmModel.with_plant_scales): set in every run's context
         self._springs = []
+        simulated = self.arm if self.plant_arm is None else self.plant_arm
         for i in range(self.plant.num_force_elements()):
             element = self.plant.get_force_element(ForceElementIndex(i))
             if isinstance(element, RevoluteSpring) and element.model_instance() in self.instances:
-                j = self.arm.joint_names.index(element.joint().name())
-                if element.default_stiffness() != self.arm.stiffness[j]:
-                    self._springs.append((element, self.arm.stiffness[j]))
+                j = simulated.joint_names.index(element.joint().name())
+                if element.default_stiffness() != simulated.stiffness[j]:
+                    self._springs.append((element, simulated.stiffness[j]))
 
     def set_accuracy(self, accuracy: float, integrator: str = "radau3") -> None:
         ResetIntegratorFromFlags(self.simulator, integrator, 0.01)
@@ -246,7 +272,11 @@ class RolloutDiagram:
         self.dmp.set_start(dmp_ctx, start)
         self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(n * j, -1))
         loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
-        if self.estimator is None:  # a known load: mixed inside the Diagram from the parameter
+        if self.identifier is not None and not self.online.estimate_load:
+            # adapt with the load known: the identifier's m is pinned at it
+            self.estimator.set_prior(self.estimator.GetMyMutableContextFromRoot(root), loads,
+                                     np.full(n, KNOWN_LOAD_VARIANCE_KG2))
+        elif self.estimator is None:  # a known load: mixed inside the Diagram from the parameter
             coeff_ctx = self.coefficients.GetMyMutableContextFromRoot(root)
             coeff_ctx.get_mutable_numeric_parameter(
                 self.coefficients.load_parameter).SetFromVector(loads)
@@ -272,7 +302,11 @@ class RolloutDiagram:
         log = self._read_logs(root)
         if self.estimate_logger is not None:
             est = self.estimate_logger.FindLog(root).data().T
-            log.load_estimate, log.load_variance = est[:, :n].copy(), est[:, n:].copy()
+            log.load_estimate, log.load_variance = est[:, :n].copy(), est[:, n:2 * n].copy()
+            if self.identifier is not None:
+                nj = n * j
+                log.stiffness_estimate = est[:, 2 * n:2 * n + nj].reshape(-1, n, j).copy()
+                log.damping_estimate = est[:, 2 * n + nj:].reshape(-1, n, j).copy()
         return log
 
     def _reset_plant(self, root, loads, start) -> None:
@@ -307,7 +341,8 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
                   time_step: float | None = DEFAULT_TIME_STEP_S, meshcat=None,
                   log_period_s: float | None = None,
                   enforce_joint_limits: bool = False,
-                  online: OnlineOptions | None = None) -> RolloutDiagram:
+                  online: OnlineOptions | None = None,
+                  plant_arm: ArmModel | None = None) -> RolloutDiagram:
     """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` copies of ``arm``.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
@@ -327,10 +362,19 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     mixed per arm from every grid node, from the known load or from a ``LoadEstimator``
     (see :class:`OnlineOptions`); run it with ``RolloutDiagram.run_online``. Without it the
     Diagram is exactly the one-node Diagram above.
+
+    ``plant_arm``: the arm that is simulated when it is not the model the controller believes
+    in (``arm.with_plant_scales(...)``: other springs / dampers); the plant and its gear-side
+    gains are ``plant_arm``'s, everything the controller computes (IK, estimator, identifier,
+    corrections) uses ``arm``. None: the plant is ``arm``.
     """
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(plant_config(time_step), builder)
-    instances = add_compliant_arms(plant, arm, n_arms, enforce_joint_limits=enforce_joint_limits)
+    simulated = arm if plant_arm is None else plant_arm
+    if simulated.joint_names != arm.joint_names or simulated.model_file != arm.model_file:
+        raise ValueError("plant_arm must be the same model file as arm (with_plant_scales)")
+    instances = add_compliant_arms(plant, simulated, n_arms,
+                                   enforce_joint_limits=enforce_joint_limits)
     plant.Finalize()
 
     n = arm.n_joints * n_arms
@@ -359,8 +403,10 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
             coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms), groups=n_arms))
     builder.Connect(canonical.phase_output, dmp.phase_input)
     builder.Connect(canonical.phase_output, mixer.phase_input)
-    builder.Connect(mixer.f2_output, dmp.f2_input)
-    connect_gear_side(builder, plant, instances, dmp.desired_state_output, arm)
+    adapt = online is not None and online.adapt
+    if not adapt:
+        builder.Connect(mixer.f2_output, dmp.f2_input)
+    connect_gear_side(builder, plant, instances, dmp.desired_state_output, simulated)
     parts = {}
     if online is not None:
         parts = _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer,
@@ -373,7 +419,12 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     drive_logger.set_name("drive_logger")
     if "estimator" in parts:
         from pydrake.systems.primitives import Multiplexer
-        mux = builder.AddNamedSystem("estimate_mux", Multiplexer([n_arms, n_arms]))
+        if "identifier" in parts:
+            mux = builder.AddNamedSystem("estimate_mux", Multiplexer([n_arms, n_arms, n, n]))
+            builder.Connect(parts["identifier"].stiffness_output, mux.get_input_port(2))
+            builder.Connect(parts["identifier"].damping_output, mux.get_input_port(3))
+        else:
+            mux = builder.AddNamedSystem("estimate_mux", Multiplexer([n_arms, n_arms]))
         builder.Connect(parts["estimator"].load_output, mux.get_input_port(0))
         builder.Connect(parts["estimator"].variance_output, mux.get_input_port(1))
         parts["estimate_logger"] = LogVectorOutput(mux.get_output_port(0), builder, period)
@@ -386,7 +437,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     return RolloutDiagram(diagram=diagram, plant=plant, canonical=canonical, dmp=dmp, mixer=mixer,
                           instances=instances, gear_logger=gear_logger, drive_logger=drive_logger,
                           n_arms=n_arms, time_step=time_step, config=config, arm=arm,
-                          online=online, **parts)
+                          online=online, plant_arm=plant_arm, **parts)
 
 
 def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
@@ -408,14 +459,32 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     builder.Connect(schedule.goal_output, coefficients.goal_input)
     builder.Connect(coefficients.coefficients_output, mixer.coefficients_input)
     parts = dict(goal_schedule=schedule, goal_ik=goal_ik, coefficients=coefficients)
-    if online.estimate_load:
+    if online.probe_torque_nm is not None:
+        tau = np.zeros(plant.num_velocities())
+        for inst in instances:
+            for name, t in zip(arm.joint_names, online.probe_torque_nm):
+                tau[plant.GetJointByName(name, inst).velocity_start()] = t
+        probe = builder.AddNamedSystem("torque_probe", StepTorque(tau, online.probe_at_s))
+        builder.Connect(probe.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    if online.estimate_load or online.adapt:
         order = np.array([[plant.GetJointByName(nm, inst).position_start()
                            for nm in arm.joint_names] for inst in instances]).ravel()
-        estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
-            arm, n_arms=n_arms, period_s=online.estimator_period_s,
-            sigma=online.estimator_sigma, hold_step_s=time_step,
-            ignore_before_s=online.estimator_ignore_before_s,
-            drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
+        if online.adapt:
+            if not np.array_equal(order, np.arange(order.size)):
+                raise ValueError("the identifier needs the plant's joints in arm-major order")
+            estimator = builder.AddNamedSystem("plant_identifier", PlantIdentifier(
+                arm, n_arms=n_arms, period_s=online.estimator_period_s,
+                sigma=online.estimator_sigma, hold_step_s=time_step,
+                k_rel_std=online.adapt_k_rel_std, c_rel_std=online.adapt_c_rel_std,
+                prior_variance_kg2=online.adapt_load_std_kg ** 2,
+                ignore_before_s=online.estimator_ignore_before_s,
+                identify_until_s=online.identify_until_s))
+        else:
+            estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
+                arm, n_arms=n_arms, period_s=online.estimator_period_s,
+                sigma=online.estimator_sigma, hold_step_s=time_step,
+                ignore_before_s=online.estimator_ignore_before_s,
+                drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
         drive_port = plant.get_state_output_port()
         if online.encoder_noise_rad > 0:
             if not np.array_equal(order, np.arange(order.size)):
@@ -430,6 +499,19 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
         builder.Connect(drive_port, estimator.drive_input)
         builder.Connect(estimator.load_output, coefficients.load_input)
         parts["estimator"] = estimator
+        if online.adapt:
+            from pydrake.systems.primitives import Adder
+            correction = builder.AddNamedSystem("rest_offset_correction", RestOffsetCorrection(
+                arm, n_arms=n_arms, alpha_z=dmp.alpha_z, beta_z=dmp.beta_z,
+                loads_kg=grid.loads_kg if coefficients.clamp_load else [0.0, np.inf]))
+            builder.Connect(goal_ik.goal_output, correction.goal_input)
+            builder.Connect(estimator.load_output, correction.load_input)
+            builder.Connect(estimator.stiffness_output, correction.stiffness_input)
+            adder = builder.AddNamedSystem("f2_adder", Adder(2, arm.n_joints * n_arms))
+            builder.Connect(mixer.f2_output, adder.get_input_port(0))
+            builder.Connect(correction.correction_output, adder.get_input_port(1))
+            builder.Connect(adder.get_output_port(0), dmp.f2_input)
+            parts.update(identifier=estimator, correction=correction)
     return parts
 
 

@@ -110,6 +110,8 @@ class Outcome:
     load_estimate_kg: np.ndarray | None = None  # online estimator: estimate at T
     load_estimate_hold_kg: np.ndarray | None = None  # ... at T + hold
     load_variance_kg2: np.ndarray | None = None  # its posterior variance at T
+    stiffness_estimate: np.ndarray | None = None  # adapt: identified k (B, n) at T + hold
+    damping_estimate: np.ndarray | None = None  # adapt: identified c (B, n) at T + hold
 
     @staticmethod
     def concatenate(parts: list["Outcome"]) -> "Outcome":
@@ -127,9 +129,11 @@ class RolloutEngine:
     def __init__(self, *, arm: ArmModel, bank_size: int = DEFAULT_BANK_SIZE,
                  config: DmpConfig = DmpConfig(), time_step: float = DEFAULT_TIME_STEP_S,
                  hold_s: float = 1.0, richardson: bool = True,
-                 online: OnlineOptions | None = None):
+                 online: OnlineOptions | None = None, plant: ArmModel | None = None):
         """``online``: mix f2 inside the Diagram per arm (and estimate the load, switch goals)
-        -- see :class:`~dmp_drake.diagram.OnlineOptions`; Batches then need no f2."""
+        -- see :class:`~dmp_drake.diagram.OnlineOptions`; Batches then need no f2.
+        ``plant``: the simulated arm when it differs from the controller's model ``arm``
+        (``arm.with_plant_scales(...)``); IK, errors and every controller part use ``arm``."""
         if not isinstance(arm, ArmModel):
             raise TypeError(f"arm must be an ArmModel (dmp_drake.arm.load_model), got {arm!r}")
         if not 0 <= hold_s <= 3600:
@@ -143,6 +147,9 @@ class RolloutEngine:
         if online is not None and not isinstance(online, OnlineOptions):
             raise TypeError(f"online must be OnlineOptions, got {online!r}")
         self.online = online
+        if plant is not None and not isinstance(plant, ArmModel):
+            raise TypeError(f"plant must be an ArmModel, got {plant!r}")
+        self.plant = None if plant is None or plant == arm else plant
         self._banks: dict[tuple, RolloutDiagram] = {}
 
     @property
@@ -162,7 +169,7 @@ class RolloutEngine:
             online = None if self.online is None else dataclasses.replace(
                 self.online, goal_switch=switching)
             self._banks[key] = build_diagram(self.arm, n, config=self.config, time_step=h,
-                                             online=online)
+                                             online=online, plant_arm=self.plant)
         return self._banks[key]
 
     def bank_for(self, n: int) -> int:
@@ -263,12 +270,15 @@ class RolloutEngine:
         inf = np.full(n, np.inf)
         steps = self._n_samples() if with_violations else None
         d = self.arm.goal_dims
-        online = self.online is not None and self.online.estimate_load
+        online = self.online is not None and (self.online.estimate_load or self.online.adapt)
+        adapt = self.online is not None and self.online.adapt
         nan = np.full(n, np.nan)
+        nj = np.full((n, self.arm.n_joints), np.nan)
         return Outcome(np.full((n, d), np.nan), np.full((n, d), np.nan), inf.copy(), inf.copy(),
                        inf.copy(), inf.copy(), np.zeros(n, dtype=bool),
                        np.full((n, steps), np.inf) if steps else None,
-                       *((nan.copy(), nan.copy(), nan.copy()) if online else (None,) * 3))
+                       *((nan.copy(), nan.copy(), nan.copy()) if online else (None,) * 3),
+                       *((nj.copy(), nj.copy()) if adapt else (None, None)))
 
     def _n_samples(self) -> int:
         return int(round(self.simulated_s / self.sample_period_s)) + 1
@@ -289,6 +299,11 @@ class RolloutEngine:
             i_hold = int(np.argmin(np.abs(log.t - (T + self.hold_s))))
             estimates = (log.load_estimate[i_T, :b].copy(), log.load_estimate[i_hold, :b].copy(),
                          log.load_variance[i_T, :b].copy())
+        kc = (None, None)
+        if log.stiffness_estimate is not None:
+            i_hold = int(np.argmin(np.abs(log.t - (T + self.hold_s))))
+            kc = (log.stiffness_estimate[i_hold, :b].copy(),
+                  log.damping_estimate[i_hold, :b].copy())
         in_hold = (log.t >= T - 1e-9) & (log.t <= T + self.hold_s + 1e-9)
         violation = self.arm.limit_violation_rad(drive)  # (n_samples, b)
         return Outcome(
@@ -298,7 +313,7 @@ class RolloutEngine:
             ok=np.isfinite(dist).all(axis=0) & np.isfinite(hold_error),
             violation_rad=violation.T.copy() if with_violations else None,
             load_estimate_kg=estimates[0], load_estimate_hold_kg=estimates[1],
-            load_variance_kg2=estimates[2])
+            load_variance_kg2=estimates[2], stiffness_estimate=kc[0], damping_estimate=kc[1])
 
 
 def _assign(out: Outcome, idx, sub: Outcome) -> None:

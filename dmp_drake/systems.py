@@ -950,3 +950,321 @@ class LoadEstimator(LeafSystem):
 
     def _calc_variance(self, context, output):
         output.SetFromVector(context.get_discrete_state(0).get_value()[-self.n_arms:])
+
+
+# -- self-calibration: identify m, k, c; correct the feed-forward (issue 13) ----------------------
+class PlantIdentifier(LeafSystem):
+    r"""Online identification of the point load m and every joint's spring k and damper c.
+
+    Inputs ``gear_state`` [q, dq/dt] (the DMP's ``desired_state``, exactly known) and
+    ``drive_state`` [theta, dtheta/dt] (the plant's or an encoder's), arm-major, n joints per
+    arm. Outputs ``load_kg`` (n_arms), ``variance_kg2`` (n_arms, the posterior variance of m),
+    ``stiffness`` (n_arms n, N m / rad) and ``damping`` (n_arms n, N m s / rad).
+
+    **Regression.** The drive-side equation of motion of :class:`LoadEstimator`, integrated over
+    one period [t_k, t_k+1] through the momentum (no theta''), with k and c unknown too:
+
+        k_j a_j + c_j b_j - m phi_j = d_j            (joint j of an arm, one row per joint)
+
+    a_j = int (q - theta)_j dt, b_j = the damper's impulse per unit c (= [q - theta]_j for a
+    continuous gear; sum_i h dq_i/dt - [theta] for the discrete plant, which holds the gear's
+    c dq/dt over each step h and treats the drive side's -c dtheta/dt implicitly), phi_j the
+    load's regressor per kg (Drake: [p1] - int(dM1 theta' - c1 + g1)) and d_j the load-free part
+    [p0] - int(dM0 theta' - c0 + g0) (the rotor inertias for massless segments). Linear in
+    x = (m, k_1..k_n, c_1..c_n): Gaussian posterior from the prior N(x0, P0) and row errors
+    N(0, sigma^2) -- information Lambda = P0^-1 + sum H^T H / sigma^2, x_hat = Lambda^-1
+    (P0^-1 x0 + sum H^T d / sigma^2), computed in coordinates scaled by x0 (all O(1)).
+
+    **Identifiability.** At rest q - theta = G(theta, m) / k, i.e. k_j delta_j = G0_j + m G1_j:
+    with massless segments (G0 = 0) only the ratios m / k_j are determined there, and c not at
+    all (no velocity). The movement separates them: c from the windows where the gear and drive
+    velocities differ, m from k through the inertial terms m (M1 theta'' + c1), which are not
+    proportional to the gravity regressor G1. Without movement the prior decides where on the
+    ridge m / k_j = const the estimate lies -- harmless for the rest offset, which needs only
+    G(theta*, m) / k. Priors: ``prior_kg`` / ``prior_variance_kg2`` as the LoadEstimator,
+    k and c at the model's values with relative standard deviations ``k_rel_std`` and
+    ``c_rel_std`` (parameters of the constructor).
+
+    ``identify_until_s``: windows ending after it are ignored (the estimate is then frozen), so
+    a disturbance during a long hold -- a push, a stiffness probe -- is not learnt as a model
+    change (which would be integral action on the link error and stiffen the joint).
+    """
+
+    def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
+                 prior_variance_kg2=None, k_rel_std: float = 0.2, c_rel_std: float = 0.3,
+                 sigma: float = 1e-3, hold_step_s: float | None = None,
+                 ignore_before_s: float = 0.0, identify_until_s: float | None = None):
+        super().__init__()
+        from pydrake.multibody.plant import MultibodyPlant
+        from .arm import parse_into
+        self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
+        n, B = arm.n_joints, self.n_arms
+        N = n * B
+        self.n_params = P = 1 + 2 * n
+        loads = arm.grid.loads_kg
+        prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
+        prior_var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None \
+            else prior_variance_kg2
+        plant = MultibodyPlant(0.0)
+        instances = [parse_into(plant, arm.model_file, f"arm{i}" if B > 1 else "")
+                     for i in range(B)]
+        plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+        plant.Finalize()
+        self._plant = plant
+        self._order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                                 for nm in arm.joint_names] for inst in instances]).ravel()
+        self._ctx1 = plant.CreateDefaultContext()
+        self._ctx0 = plant.CreateDefaultContext()
+        for inst in instances:
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx1, 1.0)
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx0, 0.0)
+        self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
+        self._k0 = np.asarray(arm.stiffness, dtype=float)
+        self._c0 = np.asarray(arm.damping, dtype=float)
+        self.k_rel_std, self.c_rel_std = float(k_rel_std), float(c_rel_std)
+        self.prior_parameter = self.DeclareNumericParameter(
+            BasicVector(np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy()))
+        self.prior_variance_parameter = self.DeclareNumericParameter(
+            BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
+        self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
+        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
+        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
+        # state: [count, info (B P P), vector (B P), held a (N), held sum h dq (N), at the last
+        #         sample: delta, theta, theta dot, gear velocity, p0, p1, r0, r1 (N each),
+        #         M0, M1 (B n n each); posterior x_hat (B P), var m (B)]
+        self._sizes = (1, B * P * P, B * P, N, N) + (N,) * 8 + (B * n * n,) * 2 + (B * P, B)
+        self._n_state = int(sum(self._sizes))
+        self.DeclareDiscreteState(self._n_state)
+        self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
+        step = self.period_s
+        self._steps_per_period = 1
+        if self.hold_step_s is not None:
+            r = self.period_s / self.hold_step_s
+            if abs(r - round(r)) > 1e-9 or round(r) < 1:
+                raise ValueError(f"the identifier period {period_s} s must be a multiple of "
+                                 f"the hold step {hold_step_s} s")
+            self._steps_per_period = int(round(r))
+            step = self.hold_step_s
+        self.ignore_before_s = float(ignore_before_s)
+        self.identify_until_s = np.inf if identify_until_s is None else float(identify_until_s)
+        self.DeclarePeriodicDiscreteUpdateEvent(step, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._reset)
+        deps = {self.xd_ticket(), self.all_parameters_ticket()}
+        self.load_output = self.DeclareVectorOutputPort(
+            "load_kg", B, lambda c, o: o.SetFromVector(self._x(c)[:, 0]),
+            prerequisites_of_calc=deps)
+        self.variance_output = self.DeclareVectorOutputPort(
+            "variance_kg2", B, lambda c, o: o.SetFromVector(self._parts(
+                c.get_discrete_state(0).get_value())[-1]), prerequisites_of_calc=deps)
+        self.stiffness_output = self.DeclareVectorOutputPort(
+            "stiffness", N, lambda c, o: o.SetFromVector(self._x(c)[:, 1:1 + n].ravel()),
+            prerequisites_of_calc=deps)
+        self.damping_output = self.DeclareVectorOutputPort(
+            "damping", N, lambda c, o: o.SetFromVector(self._x(c)[:, 1 + n:].ravel()),
+            prerequisites_of_calc=deps)
+
+    def set_prior(self, context, prior_kg, prior_variance_kg2=None) -> None:
+        B = self.n_arms
+        context.get_mutable_numeric_parameter(self.prior_parameter).SetFromVector(
+            np.broadcast_to(np.asarray(prior_kg, dtype=float), (B,)))
+        if prior_variance_kg2 is not None:
+            var = np.broadcast_to(np.asarray(prior_variance_kg2, dtype=float), (B,))
+            if not np.all(var > 0):
+                raise ValueError("prior variance must be > 0")
+            context.get_mutable_numeric_parameter(self.prior_variance_parameter).SetFromVector(
+                var)
+
+    # -- helpers --------------------------------------------------------------------------
+    def _parts(self, x):
+        out, i = [], 0
+        for s in self._sizes:
+            out.append(x[i:i + s])
+            i += s
+        return out
+
+    def _x(self, context) -> np.ndarray:
+        return self._parts(context.get_discrete_state(0).get_value())[-2].reshape(
+            self.n_arms, self.n_params)
+
+    def _terms(self, ctx, theta, theta_dot):
+        plant, o = self._plant, self._order
+        q = np.empty(theta.size)
+        q[o] = theta
+        v = np.empty(theta.size)
+        v[o] = theta_dot
+        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
+        M = plant.CalcMassMatrix(ctx)[np.ix_(o, o)]
+        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[o]
+        return M[self._blocks], r
+
+    def _model_terms(self, theta, theta_dot):
+        M1, r1 = self._terms(self._ctx1, theta, theta_dot)
+        M0, r0 = self._terms(self._ctx0, theta, theta_dot)
+        M1, r1 = M1 - M0, r1 - r0
+        v = theta_dot.reshape(self.n_arms, -1, 1)
+        return (M0 @ v).ravel(), (M1 @ v).ravel(), r0, r1, M0, M1
+
+    def _scales_and_prior(self, context):
+        """x0 (B, P) (the prior means: also the scales) and the prior information (B, P)."""
+        p = context.get_numeric_parameter
+        m0 = p(self.prior_parameter).get_value()
+        vm = p(self.prior_variance_parameter).get_value()
+        B, n = self.n_arms, self.arm.n_joints
+        x0 = np.column_stack([m0, np.tile(self._k0, (B, 1)), np.tile(self._c0, (B, 1))])
+        rel2 = np.column_stack([vm / m0 ** 2, np.full((B, n), self.k_rel_std ** 2),
+                                np.full((B, n), self.c_rel_std ** 2)])
+        return x0, 1.0 / rel2
+
+    def _posterior(self, context, info, vec):
+        """(x_hat (B, P), var m (B)) from the sums info = sum H^T H, vec = sum H^T d."""
+        B, P = self.n_arms, self.n_params
+        x0, prior_info = self._scales_and_prior(context)
+        s2 = context.get_numeric_parameter(self.sigma_parameter).get_value()[0] ** 2
+        info = info.reshape(B, P, P)
+        vec = vec.reshape(B, P)
+        xs, var = np.empty((B, P)), np.empty(B)
+        for a in range(B):
+            S = x0[a]
+            L = np.diag(prior_info[a]) + info[a] * np.outer(S, S) / s2  # scaled coordinates
+            u = np.linalg.solve(L, prior_info[a] + S * vec[a] / s2)
+            xs[a] = S * u
+            var[a] = S[0] ** 2 * np.linalg.inv(L)[0, 0]
+        return xs, var
+
+    def _reset(self, context, discrete_state):
+        x = np.zeros(self._n_state)
+        B, P = self.n_arms, self.n_params
+        xs, var = self._posterior(context, np.zeros(B * P * P), np.zeros(B * P))
+        x[-B * P - B:] = np.concatenate([xs.ravel(), var])
+        discrete_state.get_mutable_vector(0).SetFromVector(x)
+
+    def _integral(self, f0, f1):
+        T = 0.5 * self.period_s * (f0 + f1)
+        return T if self.hold_step_s is None else T - 0.5 * self.hold_step_s * (f1 - f0)
+
+    def _drive(self, context):
+        N = self.arm.n_joints * self.n_arms
+        gear = self.gear_input.Eval(context)
+        drive = self.drive_input.Eval(context)
+        return gear[:N], gear[N:], drive[:N], drive[N:]
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(0).get_value()
+        parts = self._parts(x)
+        count = int(round(parts[0][0]))
+        B, n, P = self.n_arms, self.arm.n_joints, self.n_params
+        N = B * n
+        q, qd, theta, theta_dot = self._drive(context)
+        h = self.hold_step_s
+        if h is not None and count % self._steps_per_period:
+            state = x.copy()
+            state[0] = count + 1
+            i = 1 + B * P * P + B * P
+            state[i:i + N] += h * (q - theta)
+            state[i + N:i + 2 * N] += h * qd
+            discrete_state.get_mutable_vector(0).SetFromVector(state)
+            return
+        _, info, vec, held_a, held_qd, *old = parts[:-2]
+        delta = q - theta
+        new_terms = self._model_terms(theta, theta_dot)
+        info, vec = info.copy(), vec.copy()
+        t = context.get_time()
+        if count > 0 and self.ignore_before_s + 1e-9 < t <= self.identify_until_s + 1e-9:
+            d0, th0, v0, qd0, p00, p10, r00, r10, M00, M10 = old
+            M00, M10 = M00.reshape(B, n, n), M10.reshape(B, n, n)
+            p01, p11, r01, r11, M01, M11 = new_terms
+            v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
+            dM0v = ((M01 - M00) @ v_mean).ravel()
+            dM1v = ((M11 - M10) @ v_mean).ravel()
+            if h is None:
+                hp = self.period_s
+                a = 0.5 * hp * (d0 + delta) + hp * hp / 12 * ((qd0 - v0) - (qd - theta_dot))
+                b = delta - d0
+            else:
+                a, b = held_a, held_qd - (theta - th0)
+            d = (p01 - p00) - dM0v + self._integral(r00, r01)
+            phi = (p11 - p10) - dM1v + self._integral(r10, r11)
+            H = np.zeros((B, n, P))
+            H[:, :, 0] = -phi.reshape(B, n)
+            idx = np.arange(n)
+            H[:, idx, 1 + idx] = a.reshape(B, n)
+            H[:, idx, 1 + n + idx] = b.reshape(B, n)
+            info += np.einsum("bip,biq->bpq", H, H).ravel()
+            vec += np.einsum("bip,bi->bp", H, d.reshape(B, n)).ravel()
+        held_a = np.zeros(N) if h is None else h * delta
+        held_qd = np.zeros(N) if h is None else h * qd
+        p0, p1, r0, r1, M0, M1 = new_terms
+        xs, var = self._posterior(context, info, vec)
+        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
+            [[count + 1], info, vec, held_a, held_qd, delta, theta, theta_dot, qd, p0, p1, r0,
+             r1, M0.ravel(), M1.ravel(), xs.ravel(), var]))
+
+
+class RestOffsetCorrection(LeafSystem):
+    r"""The f2 correction that moves the gear's rest offset to the identified plant.
+
+    Inputs ``goal_rad`` theta* (n_arms n, the DMP's joint goal = IK of the current goal),
+    ``load_kg`` m_hat (n_arms) and ``stiffness`` k_hat (n_arms n); output ``f2_correction``
+    (n_arms n), added to the mixed f2:
+
+        delta f2 = alpha_z beta_z (G(theta*, m_hat) / k_hat - G(theta*, m_mix) / k_model),
+
+    m_mix = m_hat held inside ``loads_kg`` (the trained range, as ``MixingCoefficients`` holds
+    it; m_mix = m_hat inside). At rest eq. (5) puts the gear at y = g + f2 / (alpha_z beta_z);
+    the trained f2 mixed for m_mix carries the model's rest offset G(theta*, m_mix) / k_model
+    (``tasks.static_f2``), so the sum carries G(theta*, m_hat) / k_hat, which holds a plant of
+    spring k_hat and load m_hat at theta*.
+    G(theta*, m) = G0(theta*) + m G1(theta*) from Drake's gravity forces, evaluated when the
+    goal changes. Pure feed-forward: it reads the estimates, never the link position, so the
+    joint keeps the plant's own stiffness. k_hat is held within [0.25, 4] x k_model.
+    """
+
+    def __init__(self, arm, *, n_arms: int = 1, alpha_z: float, beta_z: float,
+                 loads_kg=None):
+        super().__init__()
+        self.arm, self.n_arms = arm, int(n_arms)
+        loads = arm.grid.loads_kg if loads_kg is None else loads_kg
+        self.load_range = (float(np.min(loads)), float(np.max(loads)))
+        n = arm.n_joints
+        N = n * self.n_arms
+        self.gain = float(alpha_z) * float(beta_z)
+        self._k = np.tile(np.asarray(arm.stiffness, dtype=float), self.n_arms)
+        self._memo = [None, None]
+        self.goal_input = self.DeclareVectorInputPort("goal_rad", N)
+        self.load_input = self.DeclareVectorInputPort("load_kg", self.n_arms)
+        self.stiffness_input = self.DeclareVectorInputPort("stiffness", N)
+        self.correction_output = self.DeclareVectorOutputPort(
+            "f2_correction", N, self._calc,
+            prerequisites_of_calc={self.goal_input.ticket(), self.load_input.ticket(),
+                                   self.stiffness_input.ticket()})
+
+    def gravity_parts(self, goal_rad) -> tuple[np.ndarray, np.ndarray]:
+        """(G0, G1) (N each): G(theta*, m) = G0 + m G1 per arm."""
+        def compute():
+            n = self.arm.n_joints
+            th = np.asarray(goal_rad, dtype=float).reshape(self.n_arms, n)
+            g0 = np.concatenate([self.arm.gravity_torque(t, 0.0) for t in th])
+            g1 = np.concatenate([self.arm.gravity_torque(t, 1.0) for t in th]) - g0
+            return g0, g1
+        return _memo_by_value(self._memo, np.asarray(goal_rad), compute)
+
+    def _calc(self, context, output):
+        g0, g1 = self.gravity_parts(self.goal_input.Eval(context))
+        m = np.repeat(self.load_input.Eval(context), self.arm.n_joints)
+        k_hat = np.clip(self.stiffness_input.Eval(context), 0.25 * self._k, 4.0 * self._k)
+        m_mix = np.clip(m, *self.load_range)
+        output.SetFromVector(self.gain * ((g0 + m * g1) / k_hat - (g0 + m_mix * g1) / self._k))
+
+
+class StepTorque(LeafSystem):
+    """A known external torque on the drive side: output ``tau`` = ``torque`` for t >= ``at_s``,
+    zero before (for the plant's ``applied_generalized_force`` input; plant velocity order)."""
+
+    def __init__(self, torque, at_s: float):
+        super().__init__()
+        self.torque = np.asarray(torque, dtype=float).ravel()
+        self.at_s = float(at_s)
+        self.DeclareVectorOutputPort(
+            "tau", self.torque.size, lambda c, o: o.SetFromVector(
+                self.torque if c.get_time() >= self.at_s - 1e-9 else 0 * self.torque),
+            prerequisites_of_calc={self.time_ticket()})
