@@ -91,10 +91,21 @@ def _check_common(arm, weights, hold_s, encoder_noise_rad, seed):
 
 
 def _options(weights, *, unknown_load: bool, encoder_noise_rad: float,
-             extrapolate: bool) -> OnlineOptions:
+             extrapolate: bool, adapt: bool = False) -> OnlineOptions:
     return OnlineOptions.from_weights(weights, estimate_load=unknown_load,
                                       encoder_noise_rad=encoder_noise_rad,
-                                      extrapolate=extrapolate)
+                                      extrapolate=extrapolate, adapt=bool(adapt))
+
+
+def _check_plant(arm: ArmModel, plant):
+    """The simulated arm: ``arm`` itself, or ``arm.with_plant_scales(...)`` (same model file)."""
+    if plant is None:
+        return None
+    if not isinstance(plant, ArmModel) or plant.model_file != arm.model_file or \
+            plant.joint_names != arm.joint_names:
+        raise UsageError("plant must be the model arm with other springs / dampers "
+                         "(arm.with_plant_scales(k_scale, c_scale))")
+    return None if plant == arm else plant
 
 
 def _seeds(seed: int, n: int) -> np.ndarray:
@@ -115,7 +126,8 @@ def _json_list(v):
 def run_online(arm: ArmModel, weights, goal_m, load_kg: float, *, unknown_load: bool = False,
                load_prior_kg: float | None = None, encoder_noise_rad: float = 0.0,
                switch_goal_m=None, switch_at_s: float | None = None, hold_s: float = 1.0,
-               seed: int = 0, extrapolate: bool = False) -> dict:
+               seed: int = 0, extrapolate: bool = False, adapt: bool = False,
+               plant: ArmModel | None = None) -> dict:
     """One rollout with f2 mixed inside the Diagram; the load hidden if ``unknown_load``.
 
     ``load_kg`` is the plant's true load. With ``unknown_load`` the mixing uses the estimate,
@@ -123,11 +135,20 @@ def run_online(arm: ArmModel, weights, goal_m, load_kg: float, *, unknown_load: 
     sees the drive side through an encoder of ``encoder_noise_rad`` (seeded by ``seed``).
     ``switch_goal_m`` at ``switch_at_s``: the goal changes while the arm moves; errors are then
     to the new goal. Returns strict-JSON-able fields (None where a rollout diverged).
+
+    ``plant``: the simulated arm (``arm.with_plant_scales(k, c)``; default ``arm``); the
+    controller keeps ``arm`` and ``weights``. ``adapt`` (issue 13): identify m, k and c online
+    (``PlantIdentifier``) and correct f2's rest offset (``RestOffsetCorrection``); with
+    ``unknown_load`` m is estimated too (then only k / m and c / m are identifiable, see
+    docs/adapt), without it the true load pins m. Adds ``adapt``,
+    ``estimated_stiffness`` / ``estimated_damping`` (per joint, at T + hold) and
+    ``plant_stiffness`` / ``plant_damping``.
     """
     hold, noise = _check_common(arm, weights, hold_s, encoder_noise_rad, seed)
+    plant = _check_plant(arm, plant)
     goal = check_goal(arm, weights, goal_m, extrapolate=extrapolate)
     load = _check_load(weights, load_kg, extrapolate=extrapolate)
-    if not unknown_load and (load_prior_kg is not None or noise > 0):
+    if not unknown_load and (load_prior_kg is not None or (noise > 0 and not adapt)):
         raise UsageError("a load prior and encoder noise need the unknown-load estimator "
                          "(unknown_load=True)")
     prior = None
@@ -146,14 +167,21 @@ def run_online(arm: ArmModel, weights, goal_m, load_kg: float, *, unknown_load: 
                              f"of the hold), got {switch_at_s}")
     engine = RolloutEngine(arm=arm, bank_size=1, config=weights.config, hold_s=hold,
                            online=_options(weights, unknown_load=unknown_load,
-                                           encoder_noise_rad=noise, extrapolate=extrapolate))
+                                           encoder_noise_rad=noise, extrapolate=extrapolate,
+                                           adapt=adapt), plant=plant)
     batch = Batch(goal[None], [load], weights.f1, np.zeros((1,) + weights.f2.shape[1:]),
                   switch_goals_m=None if switch is None else switch[None],
                   switch_at_s=None if switch is None else [switch_at_s],
                   load_prior_kg=None if prior is None else [prior], seeds=_seeds(seed, 1))
     out = engine.run(batch)
     est = out.load_estimate_kg
-    return dict(
+    simulated = arm if plant is None else plant
+    extra = {}
+    if adapt:
+        extra = dict(estimated_stiffness=_json_list(out.stiffness_estimate[0]),
+                     estimated_damping=_json_list(out.damping_estimate[0]))
+    return dict(**extra, adapt=bool(adapt), plant_stiffness=list(simulated.stiffness),
+                plant_damping=list(simulated.damping),
         model=arm.name, goal_m=goal.tolist(), load_kg=load,
         final_position_m=_json_list(out.final_position_m[0]),
         error_m=_json_float(out.error_m[0]),
@@ -178,7 +206,8 @@ def evaluate_unknown_load(arm: ArmModel, weights, goals, loads, *,
                           encoder_noise_rad: float = 0.0, workers: int | None = None,
                           hold_s: float = 1.0, seed: int = 0, load_prior_kg=None,
                           switch_goals_m=None, switch_at_s=None, unknown_load: bool = True,
-                          extrapolate: bool = False) -> Outcome:
+                          extrapolate: bool = False, adapt: bool = False,
+                          plant: ArmModel | None = None) -> Outcome:
     """Many rollouts with the load hidden from the controller (banks, worker processes).
 
     goals (B, d) m, loads (B,) kg (the plants' true loads). Returns an :class:`Outcome` with
@@ -187,10 +216,13 @@ def evaluate_unknown_load(arm: ArmModel, weights, goals, loads, *,
     (``switch_goals_m`` (B, d) at ``switch_at_s``); ``unknown_load=False`` mixes the true
     load inside the Diagram instead (the in-Diagram twin of ``evaluation.evaluate``).
     Rollout i's encoder noise has seed ``seed * 10^6 + i``, whatever the bank or worker.
+    ``plant`` / ``adapt``: as :func:`run_online`; with ``adapt`` the Outcome also has
+    ``stiffness_estimate`` and ``damping_estimate`` (B, n) at T + hold.
     """
     hold, noise = _check_common(arm, weights, hold_s, encoder_noise_rad, seed)
     check_workers(workers)
-    if not unknown_load and (load_prior_kg is not None or noise > 0):
+    plant = _check_plant(arm, plant)
+    if not unknown_load and (load_prior_kg is not None or (noise > 0 and not adapt)):
         raise UsageError("a load prior and encoder noise need the unknown-load estimator")
     d = arm.goal_dims
     goals = _finite(goals, "goals")
@@ -222,9 +254,9 @@ def evaluate_unknown_load(arm: ArmModel, weights, goals, loads, *,
                   switch_goals_m=switch, switch_at_s=at, load_prior_kg=prior,
                   seeds=_seeds(seed, b))
     options = _options(weights, unknown_load=unknown_load, encoder_noise_rad=noise,
-                       extrapolate=extrapolate)
+                       extrapolate=extrapolate, adapt=adapt)
     with ParallelEngine(workers=workers, arm=arm, config=weights.config, hold_s=hold,
-                        online=options) as engine:
+                        online=options, plant=plant) as engine:
         return engine.run(batch)
 
 
