@@ -535,7 +535,8 @@ def cmd_reproduce(args) -> int:
         summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
                             workers=workers, executor=executor, train=train, verify=args.verify,
                             plant=plant, unknown_load=args.unknown_load,
-                            encoder_noise_rad=args.encoder_noise)
+                            encoder_noise_rad=args.encoder_noise,
+                            progress=_evaluation_progress())
     finally:
         close()
     print(table(summary))
@@ -641,6 +642,18 @@ def _check_writable_dir(folder: Path) -> None:
         raise OutputError(f"cannot create {folder}: {e.strerror}") from None
     if not os.access(folder, os.W_OK):
         raise OutputError(f"{folder} is not writable")
+
+
+def _evaluation_progress():
+    """A line per slice of the evaluation on stderr (rollouts done, rate, largest error)."""
+    import time
+    t0 = time.perf_counter()
+
+    def progress(done, total, max_error_m):
+        rate = done / max(time.perf_counter() - t0, 1e-9)
+        print(f"evaluation: {done}/{total} rollouts, {rate:.0f} rollouts/s, largest error at T "
+              f"so far {1e3 * max_error_m:.3f} mm", file=sys.stderr, flush=True)
+    return progress
 
 
 def _progress_line(what: str):

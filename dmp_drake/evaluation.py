@@ -99,10 +99,21 @@ def mixture_batch(weights: TrainedWeights, goals_m, loads_kg) -> Batch:
 
 
 def evaluate(weights: TrainedWeights, grid: EvaluationGrid, arm, *, workers=None,
-             hold_s: float = 1.0, executor=None) -> Outcome:
+             hold_s: float = 1.0, executor=None, progress=None) -> Outcome:
+    """Every rollout of ``grid``. ``progress(done, total, max_error_m)`` is called after each
+    slice of 20 banks per worker (the whole grid in one slice when no progress is asked)."""
+    batch = mixture_batch(weights, grid.goals_m, grid.loads_kg)
     with ParallelEngine(workers=workers, executor=executor, arm=arm, config=weights.config,
                         hold_s=hold_s) as engine:
-        return engine.run(mixture_batch(weights, grid.goals_m, grid.loads_kg))
+        if progress is None:
+            return engine.run(batch)
+        step = 20 * engine.bank_size * engine.workers
+        parts = []
+        for a in range(0, len(batch), step):
+            parts.append(engine.run(batch.take(slice(a, a + step))))
+            done = min(a + step, len(batch))
+            progress(done, len(batch), float(np.max(np.concatenate([p.error_m for p in parts]))))
+        return Outcome.concatenate(parts)
 
 
 def summarise(weights: TrainedWeights, grid: EvaluationGrid, out: Outcome, arm=None) -> dict:
@@ -286,7 +297,7 @@ def learning_curves_of(weights: TrainedWeights) -> dict | None:
 def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.010,
               loads_kg=EVAL_LOADS_KG, workers=None, train=None, executor=None,
               verify: int = 0, plant=None, unknown_load: bool = False,
-              encoder_noise_rad: float = 0.0) -> dict:
+              encoder_noise_rad: float = 0.0, progress=None) -> dict:
     """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
 
     Everything is checked before the first rollout (grid step, loads, learning curves, that
@@ -319,7 +330,8 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
                 out = evaluate_unknown_load(arm, weights, grid.goals_m, grid.loads_kg,
                                             encoder_noise_rad=encoder_noise_rad, workers=workers)
             else:
-                out = evaluate(weights, grid, plant, workers=workers, executor=executor)
+                out = evaluate(weights, grid, plant, workers=workers, executor=executor,
+                               progress=progress)
             seconds = time.perf_counter() - t0
             summary = summarise(weights, grid, out, arm)
             summary["unknown_load"] = bool(unknown_load)
