@@ -154,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--unknown-load", action="store_true",
                     help="hide the load from the controller: f2 is mixed inside the Diagram for "
                          "the load estimated from the spring deflection (the plant carries --load)")
+    ev.add_argument("--adapt", action="store_true",
+                    help="self-calibration: identify m, k and c online from the springs and "
+                         "correct f2's rest offset (with --plant-k-scale / --plant-c-scale)")
     ev.add_argument("--load-prior", type=_bounded_float(0.0, 100.0, lo_open=True), metavar="KG",
                     help="the estimator's prior (default: the middle of the trained loads)")
     _add_encoder_noise(ev)
@@ -215,6 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--unknown-load", action="store_true",
                     help="every rollout with its load hidden from the controller (estimated "
                          "online from the springs, f2 mixed inside the Diagram)")
+    rp.add_argument("--adapt", action="store_true",
+                    help="self-calibration: identify m, k and c online and correct f2's rest "
+                         "offset (with --plant-k-scale / --plant-c-scale)")
     _add_encoder_noise(rp)
     rp.add_argument("--out", default="results",
                     help="output folder: replaced whole at the end, never mixed with an older set")
@@ -306,9 +312,12 @@ def cmd_evaluate(args) -> int:
         weights.grid.coefficients(goal, args.load)  # outside the grid: a clear error
     config = weights.config
     source = display_path(weights.path)
-    online = args.unknown_load or args.switch_goal is not None or args.switch_at is not None
-    if not args.unknown_load and (args.load_prior is not None or args.encoder_noise > 0):
-        raise UsageError("--load-prior and --encoder-noise need --unknown-load")
+    online = (args.unknown_load or args.adapt or args.switch_goal is not None
+              or args.switch_at is not None)
+    if not args.unknown_load and args.load_prior is not None:
+        raise UsageError("--load-prior needs --unknown-load")
+    if not (args.unknown_load or args.adapt) and args.encoder_noise > 0:
+        raise UsageError("--encoder-noise needs --unknown-load or --adapt")
     if online:
         return _evaluate_online(args, arm, weights, goal, source)
     f1 = weights.f1
@@ -369,19 +378,23 @@ def cmd_evaluate(args) -> int:
 def _evaluate_online(args, arm, weights, goal, source) -> int:
     from .errors import UsageError
     from .online import run_online
-    for flag in ("plant_k_scale", "plant_c_scale", "plot", "html"):
+    for flag in ("plot", "html"):
         if getattr(args, flag):
-            raise UsageError(f"--{flag.replace('_', '-')} does not combine with --unknown-load or "
-                             "--switch-goal (yet)")
+            raise UsageError(f"--{flag.replace('_', '-')} does not combine with --unknown-load, "
+                             "--adapt or --switch-goal (yet)")
     if args.meshcat or args.no_f2:
         raise UsageError("--meshcat and --no-f2 do not combine with --unknown-load or "
                          "--switch-goal (yet)")
     if args.switch_goal is not None and len(args.switch_goal) != arm.goal_dims:
         raise UsageError(f"--switch-goal needs {arm.goal_dims} numbers for {arm.name}")
+    plant = _plant(arm, args)
     result = run_online(arm, weights, goal, args.load, unknown_load=args.unknown_load,
                         load_prior_kg=args.load_prior, encoder_noise_rad=args.encoder_noise,
                         switch_goal_m=args.switch_goal, switch_at_s=args.switch_at,
-                        hold_s=args.hold, seed=args.seed, extrapolate=args.extrapolate)
+                        hold_s=args.hold, seed=args.seed, extrapolate=args.extrapolate,
+                        adapt=args.adapt, plant=None if plant is arm else plant)
+    result["plant_k_scale"] = [k / k0 for k, k0 in zip(plant.stiffness, arm.stiffness)]
+    result["plant_c_scale"] = [c / c0 for c, c0 in zip(plant.damping, arm.damping)]
     result["weights"] = source
     if args.json:
         _print_json(result)
@@ -391,6 +404,11 @@ def _evaluate_online(args, arm, weights, goal, source) -> int:
     if result["switch_goal_m"] is not None:
         g = ", ".join(f"{v:.4f}" for v in result["switch_goal_m"])
         print(f"  goal switched to ({g}) m at t = {result['switch_at_s']:g} s; errors are to it")
+    if result.get("adapt"):
+        print("  self-calibration: k " + " ".join(f"{v:.3f}" for v in result["estimated_stiffness"])
+              + " N m/rad, c " + " ".join(f"{v:.3f}" for v in result["estimated_damping"])
+              + " N m s/rad (plant k " + " ".join(f"{v:g}" for v in result["plant_stiffness"])
+              + ", c " + " ".join(f"{v:g}" for v in result["plant_damping"]) + ")")
     if result["unknown_load"]:
         print(f"  load hidden from the controller: estimate {result['estimated_load_kg']:.4f} kg "
               f"at T, {result['estimated_load_hold_kg']:.4f} kg at T + {args.hold:g} s "
@@ -527,14 +545,13 @@ def cmd_reproduce(args) -> int:
         weights = load_weights(args.weights, arm)
     executor, workers, close = _executor(args)
     try:
-        if args.unknown_load and (plant is not arm or executor is not None):
-            raise UsageError("--unknown-load does not combine with --plant-*-scale or "
-                             "--scheduler (yet)")
-        if not args.unknown_load and args.encoder_noise > 0:
-            raise UsageError("--encoder-noise needs --unknown-load")
+        if (args.unknown_load or args.adapt) and executor is not None:
+            raise UsageError("--unknown-load and --adapt do not combine with --scheduler (yet)")
+        if not (args.unknown_load or args.adapt) and args.encoder_noise > 0:
+            raise UsageError("--encoder-noise needs --unknown-load or --adapt")
         summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
                             workers=workers, executor=executor, train=train, verify=args.verify,
-                            plant=plant, unknown_load=args.unknown_load,
+                            plant=plant, unknown_load=args.unknown_load, adapt=args.adapt,
                             encoder_noise_rad=args.encoder_noise,
                             progress=_evaluation_progress())
     finally:

@@ -297,7 +297,7 @@ def learning_curves_of(weights: TrainedWeights) -> dict | None:
 def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.010,
               loads_kg=EVAL_LOADS_KG, workers=None, train=None, executor=None,
               verify: int = 0, plant=None, unknown_load: bool = False,
-              encoder_noise_rad: float = 0.0, progress=None) -> dict:
+              encoder_noise_rad: float = 0.0, progress=None, adapt: bool = False) -> dict:
     """Evaluate ``weights`` on the resampled grid and write the complete result set to ``out_dir``.
 
     Everything is checked before the first rollout (grid step, loads, learning curves, that
@@ -325,16 +325,24 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
                 grid = evaluation_grid(weights, step_m, loads_kg)
                 curves = learning_curves_of(weights)
             t0 = time.perf_counter()
-            if unknown_load:
+            online = unknown_load or adapt
+            if online:
                 from .online import evaluate_unknown_load, summarise_unknown_load
                 out = evaluate_unknown_load(arm, weights, grid.goals_m, grid.loads_kg,
-                                            encoder_noise_rad=encoder_noise_rad, workers=workers)
+                                            encoder_noise_rad=encoder_noise_rad, workers=workers,
+                                            unknown_load=unknown_load, adapt=adapt,
+                                            plant=None if plant is arm else plant)
             else:
                 out = evaluate(weights, grid, plant, workers=workers, executor=executor,
                                progress=progress)
             seconds = time.perf_counter() - t0
             summary = summarise(weights, grid, out, arm)
             summary["unknown_load"] = bool(unknown_load)
+            summary["adapt"] = bool(adapt)
+            if adapt and getattr(out, "stiffness_estimate", None) is not None:
+                summary["stiffness_estimate_range"] = [
+                    np.min(out.stiffness_estimate, axis=0).tolist(),
+                    np.max(out.stiffness_estimate, axis=0).tolist()]
             if unknown_load:
                 hidden = summarise_unknown_load(grid.goals_m, grid.loads_kg, out)
                 summary["encoder_noise_rad"] = encoder_noise_rad
@@ -347,8 +355,8 @@ def reproduce(weights: TrainedWeights | None, out_dir: Path, arm, *, step_m=0.01
             t1 = time.perf_counter()
             # the exact reference re-runs the feed-forward rollouts; with the load hidden there
             # is no continuous twin of the estimator here, so nothing is verified
-            summary["verified"] = None if unknown_load else verify_worst(plant, weights, grid,
-                                                                         out, verify)
+            summary["verified"] = None if online else verify_worst(plant, weights, grid, out,
+                                                                   verify)
             if summary["verified"] is not None:
                 summary["verified"]["seconds"] = round(time.perf_counter() - t1, 1)
             if train is not None:  # the weights now live in out_dir/weights

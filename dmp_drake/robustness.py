@@ -10,7 +10,8 @@ keeps the model's weights, IK and the f2 mixed for the load it believes.
 
 :func:`sweep` measures the largest error at T and at T + hold over a set of goals and loads for
 each mismatch, one factor at a time and the worst combination; ``dmp-drake robustness`` prints
-and plots it. Self-calibration (``--adapt``) is not implemented.
+and plots it (without calibration). Self-calibration is ``evaluate/reproduce --adapt``
+(:mod:`dmp_drake.adapt`, measured in docs/adapt/).
 """
 
 from __future__ import annotations

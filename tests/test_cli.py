@@ -139,3 +139,16 @@ def test_evaluate_with_the_load_hidden_and_a_goal_switch(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["unknown_load"] is True and s["max_load_estimate_error_kg"] < 0.01
     assert s["max_error_m"] < 2e-3 and s["verified"] is None
+
+
+def test_evaluate_with_a_softer_plant_and_self_calibration():
+    p = run("evaluate", "--goal", "0.4", "0.0", "--load", "0.5", "--plant-k-scale", "1.1",
+            "--json")
+    assert p.returncode == 0, p.stderr
+    before = json.loads(p.stdout)
+    assert before["plant_k_scale"] == [1.1, 1.1] and before["hold_error_m"] > 5e-3
+    p = run("evaluate", "--goal", "0.4", "0.0", "--load", "0.5", "--plant-k-scale", "1.1",
+            "--adapt", "--unknown-load", "--json")
+    assert p.returncode == 0, p.stderr
+    after = json.loads(p.stdout)
+    assert after["adapt"] is True and after["hold_error_m"] < 2e-3 < before["hold_error_m"]
