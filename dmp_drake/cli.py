@@ -113,6 +113,15 @@ def _plant(arm, args):
     return arm.with_plant_scales(1.0 if k is None else k, 1.0 if c is None else c)
 
 
+def _add_online(p) -> None:
+    p.add_argument("--unknown-load", action="store_true",
+                   help="hide the load from the controller: f2 is mixed inside the Diagram for "
+                        "the load estimated from the spring deflection (the plant carries it)")
+    p.add_argument("--adapt", action="store_true",
+                   help="self-calibration: identify m, k and c online from the springs and "
+                        "correct f2's rest offset (with --plant-k-scale / --plant-c-scale)")
+
+
 def _add_encoder_noise(p) -> None:
     p.add_argument("--encoder-noise", type=_bounded_float(0.0, 0.1), default=0.0, metavar="RAD",
                    help="std of the drive-side encoder noise the load estimator sees, per sample")
@@ -151,12 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--extrapolate", action="store_true",
                     help="allow goals/loads outside the trained grid (f2 extrapolated)")
     _add_plant_scales(ev)
-    ev.add_argument("--unknown-load", action="store_true",
-                    help="hide the load from the controller: f2 is mixed inside the Diagram for "
-                         "the load estimated from the spring deflection (the plant carries --load)")
-    ev.add_argument("--adapt", action="store_true",
-                    help="self-calibration: identify m, k and c online from the springs and "
-                         "correct f2's rest offset (with --plant-k-scale / --plant-c-scale)")
+    _add_online(ev)
     ev.add_argument("--load-prior", type=_bounded_float(0.0, 100.0, lo_open=True), metavar="KG",
                     help="the estimator's prior (default: the middle of the trained loads)")
     _add_encoder_noise(ev)
@@ -215,12 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=fmt)
     _add_model(rp)
     _add_plant_scales(rp)
-    rp.add_argument("--unknown-load", action="store_true",
-                    help="every rollout with its load hidden from the controller (estimated "
-                         "online from the springs, f2 mixed inside the Diagram)")
-    rp.add_argument("--adapt", action="store_true",
-                    help="self-calibration: identify m, k and c online and correct f2's rest "
-                         "offset (with --plant-k-scale / --plant-c-scale)")
+    _add_online(rp)
     _add_encoder_noise(rp)
     rp.add_argument("--out", default="results",
                     help="output folder: replaced whole at the end, never mixed with an older set")

@@ -733,31 +733,15 @@ class LoadEstimator(LeafSystem):
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
                  hold_step_s: float | None = None, ignore_before_s: float = 0.0):
         super().__init__()
-        from pydrake.multibody.plant import MultibodyPlant
-        from .arm import parse_into
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         n, B = arm.n_joints, self.n_arms
         N = n * B
-        loads = arm.grid.loads_kg
-        prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
-        prior_var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None \
-            else prior_variance_kg2
+        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
         # the estimator's own model of the bank (a controller's model: never the simulated one)
-        plant = MultibodyPlant(0.0)
-        instances = [parse_into(plant, arm.model_file, f"arm{i}" if B > 1 else "")
-                     for i in range(B)]
-        plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
-        plant.Finalize()
+        plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
-        order = np.array([[plant.GetJointByName(nm, inst).position_start()
-                           for nm in arm.joint_names] for inst in instances]).ravel()
         self._order = order  # plant index of arm-major dof
         self._identity = bool(np.array_equal(order, np.arange(order.size)))
-        self._ctx1 = plant.CreateDefaultContext()
-        self._ctx0 = plant.CreateDefaultContext()
-        for inst in instances:
-            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx1, 1.0)
-            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx0, 0.0)
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
@@ -995,29 +979,13 @@ class PlantIdentifier(LeafSystem):
                  sigma: float = 1e-3, hold_step_s: float | None = None,
                  ignore_before_s: float = 0.0, identify_until_s: float | None = None):
         super().__init__()
-        from pydrake.multibody.plant import MultibodyPlant
-        from .arm import parse_into
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         n, B = arm.n_joints, self.n_arms
         N = n * B
         self.n_params = P = 1 + 2 * n
-        loads = arm.grid.loads_kg
-        prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
-        prior_var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None \
-            else prior_variance_kg2
-        plant = MultibodyPlant(0.0)
-        instances = [parse_into(plant, arm.model_file, f"arm{i}" if B > 1 else "")
-                     for i in range(B)]
-        plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
-        plant.Finalize()
+        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
+        plant, self._order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
-        self._order = np.array([[plant.GetJointByName(nm, inst).position_start()
-                                 for nm in arm.joint_names] for inst in instances]).ravel()
-        self._ctx1 = plant.CreateDefaultContext()
-        self._ctx0 = plant.CreateDefaultContext()
-        for inst in instances:
-            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx1, 1.0)
-            plant.GetBodyByName(arm.load_body, inst).SetMass(self._ctx0, 0.0)
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
         self._k0 = np.asarray(arm.stiffness, dtype=float)
         self._c0 = np.asarray(arm.damping, dtype=float)
@@ -1268,3 +1236,32 @@ class StepTorque(LeafSystem):
             "tau", self.torque.size, lambda c, o: o.SetFromVector(
                 self.torque if c.get_time() >= self.at_s - 1e-9 else 0 * self.torque),
             prerequisites_of_calc={self.time_ticket()})
+
+
+def _load_prior(arm, prior_kg, prior_variance_kg2):
+    """(mean, variance) of a load prior: by default the middle of the trained loads, with the
+    half-range as its standard deviation."""
+    loads = arm.grid.loads_kg
+    prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
+    var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None else prior_variance_kg2
+    return prior, var
+
+
+def _controller_bank(arm, n_arms: int):
+    """A bare plant of ``n_arms`` copies of ``arm`` (the controller's model, never the simulated
+    plant), the plant index of each arm-major joint, and two contexts with every load at 1 kg
+    and at 0 kg (the regressor is the difference)."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from .arm import parse_into
+    plant = MultibodyPlant(0.0)
+    instances = [parse_into(plant, arm.model_file, f"arm{i}" if n_arms > 1 else "")
+                 for i in range(n_arms)]
+    plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+    plant.Finalize()
+    order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                       for nm in arm.joint_names] for inst in instances]).ravel()
+    ctx1, ctx0 = plant.CreateDefaultContext(), plant.CreateDefaultContext()
+    for inst in instances:
+        plant.GetBodyByName(arm.load_body, inst).SetMass(ctx1, 1.0)
+        plant.GetBodyByName(arm.load_body, inst).SetMass(ctx0, 0.0)
+    return plant, order, ctx1, ctx0
