@@ -176,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--meshcat", action="store_true",
                     help="also replay the rollout in Meshcat on 127.0.0.1 (prints the URL; waits "
                          "for Enter on a terminal, else serves for --meshcat-seconds)")
-    ev.add_argument("--meshcat-seconds", type=_bounded_float(0.0, 3600.0), default=60.0,
-                    metavar="S", help="without a terminal, keep the Meshcat server up this long")
+    ev.add_argument("--meshcat-seconds", type=_bounded_float(0.0, 3600.0), default=None,
+                    metavar="S", help="with --meshcat and no terminal, keep the Meshcat server "
+                                      "up this long (default 60)")
     ev.add_argument("--html", metavar="FILE",
                     help="write the Meshcat recording as a standalone HTML file (opens without "
                          "a server)")
@@ -232,9 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="training seed, with --retrain only (default there: 0)")
     _add_workers(rp)
     _add_scheduler(rp)
-    rp.add_argument("--verify", type=_bounded_int(0, 1000), default=20, metavar="K",
+    rp.add_argument("--verify", type=_bounded_int(0, 1000), default=None, metavar="K",
                     help="re-run the worst K rollouts (by error at T and at T + 1 s) on the "
-                         "continuous, tight-tolerance reference and report both (0: skip)")
+                         "continuous, tight-tolerance reference and report both (0: skip; "
+                         "default 20; not with --unknown-load or --adapt)")
     rp.add_argument("--step-mm", type=_bounded_float(0.0, 1e6, lo_open=True), default=None,
                     help="goal spacing in mm; must divide the node spacing (default: the "
                          "model's, 10 mm for the shipped models)")
@@ -303,6 +305,10 @@ def cmd_evaluate(args) -> int:
         raise UsageError(f"--goal needs {arm.goal_dims} numbers ({' '.join(arm.axis_names)}) for "
                          f"model {arm.name}, got {goal.size}")
     arm.inverse_kinematics(goal)  # unreachable or past a limit: a clear error
+    if args.meshcat_seconds is not None and not args.meshcat:
+        raise UsageError("--meshcat-seconds only applies with --meshcat")
+    if args.seed != 0 and not args.encoder_noise:
+        raise UsageError("--seed (of the encoder noise) only applies with --encoder-noise")
     for path in (args.plot, args.html):
         if path:
             _check_writable_file(path)
@@ -370,7 +376,7 @@ def cmd_evaluate(args) -> int:
                 print()
         else:
             from .view import serve_for
-            serve_for(meshcat, args.meshcat_seconds)
+            serve_for(meshcat, 60.0 if args.meshcat_seconds is None else args.meshcat_seconds)
     return 0
 
 
@@ -544,12 +550,16 @@ def cmd_reproduce(args) -> int:
         weights = load_weights(args.weights, arm)
     executor, workers, close = _executor(args)
     try:
+        if (args.unknown_load or args.adapt) and args.verify:
+            raise UsageError("--verify re-runs feed-forward rollouts on the exact reference; it "
+                             "does not apply with --unknown-load or --adapt")
         if (args.unknown_load or args.adapt) and executor is not None:
             raise UsageError("--unknown-load and --adapt do not combine with --scheduler (yet)")
         if not (args.unknown_load or args.adapt) and args.encoder_noise > 0:
             raise UsageError("--encoder-noise needs --unknown-load or --adapt")
         summary = reproduce(weights, out_dir, arm, step_m=step_m, loads_kg=loads,
-                            workers=workers, executor=executor, train=train, verify=args.verify,
+                            workers=workers, executor=executor, train=train,
+                            verify=20 if args.verify is None else args.verify,
                             plant=plant, unknown_load=args.unknown_load, adapt=args.adapt,
                             encoder_noise_rad=args.encoder_noise,
                             progress=_evaluation_progress())

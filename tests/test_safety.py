@@ -297,6 +297,11 @@ def test_a_closed_stdout_ends_quietly():
     (["evaluate", "--goal", "0.4", "0", "0", "--load", "0.4"], "--goal needs 2 numbers"),
     (["evaluate", "--model", "nope", "--goal", "0.4", "0", "--load", "0.4"], "built-in name"),
     (["robustness", "--goals", "0"], "must lie in [1,"),
+    (["evaluate", "--goal", "0.4", "0", "--load", "0.4", "--meshcat-seconds", "5"],
+     "only applies with --meshcat"),
+    (["evaluate", "--goal", "0.4", "0", "--load", "0.4", "--seed", "3"],
+     "only applies with --encoder-noise"),
+    (["reproduce", "--unknown-load", "--verify", "5"], "does not apply with --unknown-load"),
 ])
 def test_bounds_are_the_same_for_every_command(args, words):
     p = cli(*args)
