@@ -119,11 +119,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from dataclasses import asdict, dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -138,6 +135,8 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from .arm import models_dir
+from .files import atomic_write, atomic_write_text
 from .systems import CanonicalSystem, DmpSystem, Mixer
 
 JOINTS = ("joint1", "joint2")
@@ -172,13 +171,9 @@ class Scenario:
     spring_c: float = 6.0
 
 
-def _models_dir() -> Path:
-    return Path(str(resources.files("dmp_drake.models")))
-
-
 def arm_sdf_text(*, rigid: bool, rotor_inertia_kg_m2: float | None = None) -> str:
     """models/arm.sdf, as text; ``rigid`` drops the series spring and damper."""
-    text = (_models_dir() / "arm.sdf").read_text()
+    text = (models_dir() / "arm.sdf").read_text()
     if rigid:
         text = re.sub(r"<damping>[^<]*</damping>", "", text)
         text = re.sub(r"<spring_reference>[^<]*</spring_reference>", "", text)
@@ -196,7 +191,7 @@ def _plant_config(time_step_s: float) -> MultibodyPlantConfig:
 
 def _parse_arm(plant, *, rigid: bool, rotor_inertia_kg_m2: float | None = None):
     parser = Parser(plant)
-    parser.package_map().Add("dmp_drake", str(_models_dir()))
+    parser.package_map().Add("dmp_drake", str(models_dir()))
     (instance,) = parser.AddModelsFromString(
         arm_sdf_text(rigid=rigid, rotor_inertia_kg_m2=rotor_inertia_kg_m2), "sdf")
     for name in JOINTS:
@@ -858,18 +853,6 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 _COLORS = {"passive": "#1f77b4", "stiff": "#d62728", "active_1khz": "#2ca02c",
            "active_100hz": "#ff7f0e", "active_100hz_delay": "#9467bd"}
 
@@ -918,7 +901,7 @@ def plot_forces(result: dict, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
-    _atomic_write_bytes(path, buf.getvalue())
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
 
 
 def write_outputs(result: dict, out_dir) -> list[Path]:
@@ -927,7 +910,7 @@ def write_outputs(result: dict, out_dir) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     json_path = out / "compliance.json"
     text = json.dumps(dict(result), indent=2, allow_nan=False) + "\n"
-    _atomic_write_bytes(json_path, text.encode())
+    atomic_write_text(json_path, text)
     png = out / "compliance_force.png"
     plot_forces(result, png)
     return [json_path, png]

@@ -19,7 +19,7 @@ import numpy as np
 
 from .config import DmpConfig
 from .errors import DmpDrakeError
-from .files import NpzError, atomic_write, atomic_write_text, read_npz
+from .files import NpzError, atomic_write, atomic_write_text, read_npz, strict_json
 from .mixing import NodeGrid
 
 __all__ = ["TrainedWeights", "WeightsError", "load_weights", "atomic_write", "default_weights_path",
@@ -79,15 +79,10 @@ class TrainedWeights:
         meta["grid"]["loads_kg"] = list(self.grid.loads_kg)
         atomic_write(path, lambda f: np.savez(f, **arrays))
         atomic_write_text(path.with_suffix(".json"),
-                          json.dumps(_finite_json(meta), indent=2, sort_keys=True,
+                          json.dumps(strict_json(meta), indent=2, sort_keys=True,
                                      allow_nan=False))
         self.path = path
         return path
-
-
-def _finite_json(value):
-    from .files import strict_json
-    return strict_json(value)
 
 
 def display_path(path) -> str:
