@@ -62,7 +62,7 @@ def arm():
 #: the README's test command runs everything.
 SLOW_MODULES = {"test_engine", "test_training", "test_cli", "test_reproduce", "test_safety",
                 "test_notebooks", "test_cluster", "test_compliance", "test_online", "test_view",
-                "test_arm"}
+                "test_arm", "test_adapt"}
 
 
 #: Single tests of otherwise quick modules that integrate continuous Drake systems for seconds.
