@@ -606,8 +606,3 @@ def _self_check(arm: ArmModel) -> None:
             raise ModelError(f"{arm.name}: the start posture {arm.start} is not a static "
                              f"equilibrium with the gear at the link angles (gravity torque "
                              f"{np.round(g, 6).tolist()} N m with {load} kg)")
-
-
-def load_arm_model() -> ArmModel:
-    """The paper's arm (``planar2``); kept for notebooks. Code below the CLI takes an arm."""
-    return load_model(DEFAULT_MODEL)
