@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import threading
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -418,8 +418,21 @@ class ParallelEngine:
         return self.local.bank_size
 
     def run(self, batch: Batch, *, with_violations: bool = False) -> Outcome:
+        parts = [f.result() for _, _, f in self.submit(batch, with_violations=with_violations)]
+        return parts[0] if len(parts) == 1 else Outcome.concatenate(parts)
+
+    def submit(self, batch: Batch, *, with_violations: bool = False) -> list[tuple]:
+        """Start ``batch``; its chunks as ``(start, stop, future)`` in order.
+
+        The futures' Outcomes, concatenated, are :meth:`run`'s result (the same chunks, bit for
+        bit). A caller can work on the first chunks' results while the workers still run the
+        others. Without worker processes (or for a batch of at most one bank) the batch runs
+        here, at once, and the one future is already done.
+        """
         if self.executor is None or len(batch) <= self.bank_size:
-            return self.local.run(batch, with_violations=with_violations)
+            done = Future()
+            done.set_result(self.local.run(batch, with_violations=with_violations))
+            return [(0, len(batch), done)]
         # Chunks of whole banks, spread evenly over the workers.
         # Equal chunks of at most one bank each, as many as a multiple of the workers: every
         # worker runs the same number of equally full banks (216 rollouts on 2 workers: 6 x 36,
@@ -427,10 +440,9 @@ class ParallelEngine:
         n_banks = int(np.ceil(len(batch) / self.bank_size))
         n_chunks = self.workers * int(np.ceil(n_banks / self.workers))
         bounds = np.linspace(0, len(batch), n_chunks + 1).astype(int)
-        chunks = [batch.take(slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        futures = [self.executor.submit(_run_in_worker, c, with_violations, self.engine_kwargs)
-                   for c in chunks]
-        return Outcome.concatenate([f.result() for f in futures])
+        return [(int(a), int(b), self.executor.submit(_run_in_worker, batch.take(slice(a, b)),
+                                                      with_violations, self.engine_kwargs))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
     def close(self, *, abort: bool = False) -> None:
         """Shut the worker pool down; ``abort`` kills the workers instead of waiting for them."""

@@ -15,8 +15,11 @@ Protocols (SPEC section 3):
 Rollouts per update: 10 (5 new + the best 5 of the previous update); one more, noise-free,
 rollout per optimiser and update measures the learning curve and keeps the best weights seen.
 
-Checkpoints: after every update, ``NAME.checkpoint.npz`` is written atomically (arrays as npz
-members, the rest as a JSON member; no pickle, see :mod:`dmp_drake.files`). It records every
+Checkpoints: ``NAME.checkpoint.npz`` is written atomically (arrays as npz members, the rest as a
+JSON member; no pickle, see :mod:`dmp_drake.files`) every 30 s of a stage (``checkpoint_every_s``;
+0: after every update), at the end of f1, when a run stops early and when it is interrupted
+(Ctrl-C) or fails -- always the state after the last finished update, so no finished update is
+lost unless the process is killed outright (then at most the last 30 s are). It records every
 input that shapes the result (protocol and budgets, seed, DMP configuration, grid, cost
 constants, the f1 it started from), and ``resume=True`` refuses a checkpoint whose inputs differ.
 A resumed run ends with the same weights, bit for bit, as an uninterrupted one. A training
@@ -28,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import sys
 import time
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -132,44 +136,124 @@ class Job:
         if cost < self.best_cost:
             self.best_cost, self.best_theta = cost, theta.copy()
 
+    def snapshot(self) -> dict:
+        """This job's checkpoint record now (take it after an update, before the next sample).
+
+        Nothing in it changes later: the optimiser state is a copy, ``best_theta`` is replaced
+        (never written into) by :meth:`record`, and the curve list is a copy of its tuples."""
+        state = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                 for k, v in self.pi2.state_dict().items()}
+        return dict(key=list(self.key), pi2=state, best_theta=self.best_theta,
+                    best_cost=self.best_cost, curve=list(self.curve))
+
+
+#: Seconds between checkpoints during a stage (one is also written when a run stops early,
+#: at the end of f1, and when the run is interrupted; see :func:`run_lockstep`).
+CHECKPOINT_EVERY_S = 30.0
+
 
 def run_lockstep(jobs: list[Job], engine, updates: int, *, desc: str, start_update: int = 0,
-                 on_update=None, stop_after: int | None = None) -> int:
-    """Advance all jobs from ``start_update`` to ``updates``; returns the updates completed."""
-    done = start_update
+                 on_checkpoint=None, stop_after: int | None = None,
+                 checkpoint_every_s: float = CHECKPOINT_EVERY_S, overlap: bool = True) -> int:
+    """Advance all jobs from ``start_update`` to ``updates``; returns the updates completed.
+
+    Every update runs all jobs' rollouts as one engine batch. With ``overlap`` (and an engine
+    that has ``submit``, i.e. :class:`~dmp_drake.engine.ParallelEngine`) the batch is started
+    and each job is updated -- cost-to-go, PI2 update, next candidates -- as soon as the chunks
+    holding its rollouts are back, while the workers run the rest; the checkpoint is written
+    while they run the next update. The chunks are the ones ``engine.run`` uses and every job
+    sees exactly the same numbers in the same order, so the result is bit-identical to
+    ``overlap=False`` (one ``engine.run`` per update, then every job in turn).
+
+    ``on_checkpoint(done, states)`` receives a consistent state -- ``done`` updates completed,
+    ``states`` one :meth:`Job.snapshot` per job -- at most every ``checkpoint_every_s`` seconds
+    (0: after every update), when ``stop_after`` stops the run, and, before the exception
+    propagates, when the run is interrupted (Ctrl-C) or fails: then no finished update is lost.
+    """
     bar = _progress(updates, start_update, desc)
+    committed = (start_update, [j.snapshot() for j in jobs])  # the last complete update
+    saved = start_update
+    last_save = time.perf_counter()
+    submit = getattr(engine, "submit", None) if overlap else None
+
+    def checkpoint():
+        nonlocal saved, last_save
+        if on_checkpoint is not None and committed[0] != saved:
+            on_checkpoint(*committed)
+            saved = committed[0]
+        last_save = time.perf_counter()
+
+    def prepare(j: Job, final: bool):
+        cands = np.empty((0,) + j.pi2.theta.shape) if final else j.pi2.sample()
+        thetas = np.concatenate([cands, j.pi2.theta[None]])
+        return cands, thetas, j.task.batch(thetas)
+
     try:
-        for u in range(start_update, updates + 1):
+        u = start_update
+        pending = [prepare(j, u == updates) for j in jobs]
+        while True:
             final = u == updates  # last pass only evaluates the final weights
-            cands = [np.empty((0,) + j.pi2.theta.shape) if final else j.pi2.sample() for j in jobs]
-            thetas = [np.concatenate([c, j.pi2.theta[None]]) for c, j in zip(cands, jobs)]
-            batches = [j.task.batch(t) for j, t in zip(jobs, thetas)]
-            sizes = [len(b) for b in batches]
-            outcome = engine.run(_concat_batches(batches), with_violations=True)
-            offset = 0
-            for j, c, t, size in zip(jobs, cands, thetas, sizes):
-                part = _slice_outcome(outcome, offset, offset + size)
-                offset += size
-                s = j.task.cost_to_go(part)
-                r = j.task.rollouts_per_candidate()
-                j.record(t[-1], float(s[-1, 0]), float(part.error_m[-r:].max()),
-                         float(part.hold_error_m[-r:].max()))
-                if not final:
-                    j.pi2.update(c, s[:-1])
+            sizes = [len(p[2]) for p in pending]
+            ends = np.cumsum(sizes)
+            batch = _concat_batches([p[2] for p in pending])
+            if submit is not None:
+                chunks = submit(batch, with_violations=True)
+            else:
+                done_ = Future()
+                done_.set_result(engine.run(batch, with_violations=True))
+                chunks = [(0, len(batch), done_)]
+            # the workers are busy: write the checkpoint of the previous update now if due
+            if time.perf_counter() - last_save >= checkpoint_every_s:
+                checkpoint()
+            stopping = (not final and stop_after is not None and u + 1 >= stop_after
+                        and u + 1 < updates)
+            buffer, buffer_start, k = None, 0, 0  # outcomes of rollouts buffer_start.. so far
+            nxt, snaps = [None] * len(jobs), [None] * len(jobs)
+            for _, stop, future in chunks:
+                part = future.result()
+                buffer = part if buffer is None else Outcome.concatenate([buffer, part])
+                while k < len(jobs) and ends[k] <= stop:  # job k's rollouts are all back
+                    j, (cands, thetas, _) = jobs[k], pending[k]
+                    a = ends[k] - sizes[k] - buffer_start
+                    own = _slice_outcome(buffer, a, a + sizes[k])
+                    s = j.task.cost_to_go(own)
+                    r = j.task.rollouts_per_candidate()
+                    j.record(thetas[-1], float(s[-1, 0]), float(own.error_m[-r:].max()),
+                             float(own.hold_error_m[-r:].max()))
+                    if not final:
+                        j.pi2.update(cands, s[:-1])
+                        snaps[k] = j.snapshot()
+                        if not stopping:
+                            nxt[k] = prepare(j, u + 1 == updates)
+                    k += 1
+                consumed = (ends[k - 1] if k else 0) - buffer_start
+                if consumed:
+                    buffer = _slice_outcome(buffer, consumed, len(buffer.error_m))
+                    buffer_start += consumed
             if final:
                 break
-            done = u + 1
+            u += 1
+            committed = (u, snaps)
             best = np.array([j.curve[-1][1] for j in jobs])
             bar.set_postfix(max_err_mm=f"{1e3 * best.max():.2f}",
                             median_err_mm=f"{1e3 * np.median(best):.2f}")
             if isinstance(bar, _LineProgress):
-                bar.update(1, rollouts=sum(sizes))
+                bar.update(1, rollouts=int(ends[-1]))
             else:
                 bar.update(1)
-            if on_update is not None:
-                on_update(done)
-            if stop_after is not None and done >= stop_after and done < updates:
-                return done
+            if stopping:
+                checkpoint()
+                return u
+            if checkpoint_every_s <= 0:
+                checkpoint()
+            pending = nxt
+    except BaseException:
+        if on_checkpoint is not None and committed[0] != saved:
+            try:
+                on_checkpoint(*committed)
+            except Exception:  # the original error matters more than a failed save
+                pass
+        raise
     finally:
         bar.close()
     return updates
@@ -202,6 +286,8 @@ class Trainer:
     executor: object = None
     force: bool = False  # overwrite finished weights / write into the package's models/
     f1_start: np.ndarray | None = None  # f1's starting point (e.g. fitted to a demonstration)
+    checkpoint_every_s: float = CHECKPOINT_EVERY_S  # 0: after every update
+    overlap: bool = True  # see run_lockstep; False: one engine.run per update, then the jobs
 
     def __post_init__(self):
         self.out_dir = Path(self.out_dir)
@@ -256,6 +342,9 @@ class Trainer:
                     theta0, task.features(), self.protocol.f2_noise, "uniform",
                     seed=self.seed * 1000 + 500 + t)))
         return jobs
+
+    def _loop_options(self) -> dict:
+        return dict(checkpoint_every_s=self.checkpoint_every_s, overlap=self.overlap)
 
     # -- checkpoints -------------------------------------------------------------------------
     def inputs(self, only: str, f1_init: np.ndarray | None) -> dict:
@@ -312,11 +401,6 @@ class Trainer:
                                   "--resume to continue it or --restart to discard it")
 
     @staticmethod
-    def _jobs_state(jobs: list[Job]) -> list[dict]:
-        return [dict(key=list(j.key), pi2=j.pi2.state_dict(), best_theta=j.best_theta,
-                     best_cost=j.best_cost, curve=[list(c) for c in j.curve]) for j in jobs]
-
-    @staticmethod
     def _restore_jobs(jobs: list[Job], states) -> None:
         if not isinstance(states, list) or [list(j.key) for j in jobs] != [
                 s.get("key") if isinstance(s, dict) else None for s in states]:
@@ -368,13 +452,13 @@ class Trainer:
                     self._restore_jobs(jobs, state["jobs"])
                     start = state["update"]
 
-                def save_f1(done):
+                def save_f1(done, states):
                     self._save_checkpoint({**base, "phase": "f1", "update": done,
-                                           "jobs": self._jobs_state(jobs)})
+                                           "jobs": states})
 
                 done = run_lockstep(jobs, engine, self.protocol.f1_updates, desc="f1 (PI2)",
-                                    start_update=start, on_update=save_f1,
-                                    stop_after=stop_after_updates)
+                                    start_update=start, on_checkpoint=save_f1,
+                                    stop_after=stop_after_updates, **self._loop_options())
                 if done < self.protocol.f1_updates:
                     return None
                 best = min(jobs, key=lambda j: j.best_cost)
@@ -397,13 +481,13 @@ class Trainer:
                 self._restore_jobs(jobs, state["jobs"])
                 start = state["update"]
 
-            def save_f2(done):
+            def save_f2(done, states):
                 self._save_checkpoint({**base, "phase": "f2", "update": done, "f1": f1,
-                                       "f1_curves": f1_curves, "jobs": self._jobs_state(jobs)})
+                                       "f1_curves": f1_curves, "jobs": states})
 
             done = run_lockstep(jobs, engine, self.protocol.f2_updates, desc="f2 grid (PI2)",
-                                start_update=start, on_update=save_f2,
-                                stop_after=stop_after_updates)
+                                start_update=start, on_checkpoint=save_f2,
+                                stop_after=stop_after_updates, **self._loop_options())
             if done < self.protocol.f2_updates:
                 return None
             n_nodes = self.grid.n_nodes

@@ -74,3 +74,52 @@ def test_training_refuses_the_package_folder_and_finished_weights(tmp_path):
     with pytest.raises(OutputError, match="--force"):
         Trainer(proto, tmp_path, arm=ARM, grid=TINY_GRID, workers=1).train(only="f2",
                                                                    f1_init=np.zeros((2, 10)))
+
+
+def _tiny_jobs(trainer, engine):
+    return trainer.f2_jobs(engine, np.zeros((2, 10)), nodes=TINY_GRID.nodes()[:3])
+
+
+def test_overlapped_updates_equal_one_engine_run_per_update(tmp_path):
+    """Updating each job as its chunks come back is bit-identical to the plain barrier loop."""
+    proto = replace(PROTOCOLS["fast"], f2_trials=2, f2_updates=3, name="test")
+    trainer = Trainer(proto, tmp_path, arm=ARM, grid=TINY_GRID, workers=2)
+    runs = []
+    for overlap in (False, True):
+        saved = []
+        with ParallelEngine(workers=2, arm=ARM, bank_size=10) as engine:
+            jobs = _tiny_jobs(trainer, engine)  # 6 jobs x 11 / 6 rollouts: chunks split jobs
+            run_lockstep(jobs, engine, proto.f2_updates, desc="test", overlap=overlap,
+                         checkpoint_every_s=0, on_checkpoint=lambda d, s: saved.append(d))
+        runs.append(jobs)
+        assert saved == [1, 2, 3]
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a.pi2.theta, b.pi2.theta)
+        np.testing.assert_array_equal(a.best_theta, b.best_theta)
+        assert a.curve == b.curve and len(a.curve) == proto.f2_updates + 1
+
+
+def test_an_interrupted_training_checkpoints_its_last_update_and_resumes_exactly(tmp_path,
+                                                                               monkeypatch):
+    proto = replace(PROTOCOLS["fast"], f2_updates=4, name="test")
+    f1 = np.zeros((2, 10))
+    a = Trainer(proto, tmp_path / "a", arm=ARM, grid=TINY_GRID, workers=2).train(
+        only="f2", f1_init=f1)
+    submit, calls = ParallelEngine.submit, []
+
+    def interrupted(self, batch, **kw):
+        calls.append(len(batch))
+        if len(calls) == 3:  # Ctrl-C while the workers run the third update
+            raise KeyboardInterrupt
+        return submit(self, batch, **kw)
+    monkeypatch.setattr(ParallelEngine, "submit", interrupted)
+    b = Trainer(proto, tmp_path / "b", arm=ARM, grid=TINY_GRID, workers=2,
+                checkpoint_every_s=float("inf"))  # no timed checkpoint: only the interrupt's
+    with pytest.raises(KeyboardInterrupt):
+        b.train(only="f2", f1_init=f1)
+    from dmp_drake.files import load_tree
+    assert load_tree(b.checkpoint_path)["update"] == 2
+    monkeypatch.setattr(ParallelEngine, "submit", submit)
+    resumed = Trainer(proto, tmp_path / "b", arm=ARM, grid=TINY_GRID, workers=2).train(
+        only="f2", f1_init=f1, resume=True)
+    np.testing.assert_array_equal(a.f2, resumed.f2)
