@@ -31,7 +31,7 @@ from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
                       LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
-                      RestOffsetCorrection, StepTorque)
+                      RestOffsetCorrection, GoalChangeFeedforward, StepTorque)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
 #: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
@@ -47,6 +47,8 @@ KNOWN_LOAD_VARIANCE_KG2 = 1e-12
 
 #: Time constant of the DMP's goal filter when the goal is a signal (see ``DmpSystem``).
 DEFAULT_GOAL_TIME_CONSTANT_S = 0.03
+# GoalChangeFeedforward's period in continuous Diagrams (discrete ones use their step)
+DEFAULT_COMPENSATION_PERIOD_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,9 @@ class OnlineOptions:
     # a known external torque on every arm's drive side from probe_at_s (stiffness probes)
     probe_torque_nm: tuple | None = None
     probe_at_s: float = float("inf")
+    # after a goal change, feed the series damper's lag forward (GoalChangeFeedforward); only
+    # in switching Diagrams (goal_switch), so constant-goal rollouts are untouched
+    goal_change_feedforward: bool = True
 
     @classmethod
     def from_weights(cls, weights, **kwargs) -> "OnlineOptions":
@@ -180,6 +185,7 @@ class RolloutDiagram:
     encoder: EncoderNoise | None = None
     estimate_logger: object = None
     identifier: PlantIdentifier | None = None  # adapt: also the ``estimator`` (same ports)
+    compensation: GoalChangeFeedforward | None = None  # switching online Diagrams
     correction: RestOffsetCorrection | None = None
     plant_arm: ArmModel | None = None  # the simulated arm when it is not ``arm`` (the model)
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
@@ -280,6 +286,9 @@ class RolloutDiagram:
             coeff_ctx = self.coefficients.GetMyMutableContextFromRoot(root)
             coeff_ctx.get_mutable_numeric_parameter(
                 self.coefficients.load_parameter).SetFromVector(loads)
+            if self.compensation is not None:
+                self.compensation.set_load(
+                    self.compensation.GetMyMutableContextFromRoot(root), loads)
         else:
             est_ctx = self.estimator.GetMyMutableContextFromRoot(root)
             if load_prior_kg is not None or load_prior_variance_kg2 is not None:
@@ -406,14 +415,23 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     adapt = online is not None and online.adapt
     if not adapt:
         builder.Connect(mixer.f2_output, dmp.f2_input)
-    connect_gear_side(builder, plant, instances, dmp.desired_state_output, simulated)
+    gear_port = dmp.desired_state_output
+    compensation = None
+    if online is not None and online.goal_switch and online.goal_change_feedforward:
+        compensation = builder.AddNamedSystem("goal_change_feedforward", GoalChangeFeedforward(
+            arm, n_arms=n_arms, period_s=time_step or DEFAULT_COMPENSATION_PERIOD_S,
+            arrive_at_s=config.duration_s))
+        builder.Connect(dmp.desired_state_output, compensation.desired_state_input)
+        gear_port = compensation.gear_state_output
+    connect_gear_side(builder, plant, instances, gear_port, simulated)
     parts = {}
     if online is not None:
         parts = _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer,
-                            time_step=time_step)
+                            time_step=time_step, gear_port=gear_port,
+                            compensation=compensation)
 
     period = log_period_s or time_step or 0.005
-    gear_logger = LogVectorOutput(dmp.desired_state_output, builder, period)
+    gear_logger = LogVectorOutput(gear_port, builder, period)
     gear_logger.set_name("gear_logger")
     drive_logger = LogVectorOutput(plant.get_state_output_port(), builder, period)
     drive_logger.set_name("drive_logger")
@@ -441,7 +459,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
 
 
 def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
-                time_step) -> dict:
+                time_step, gear_port, compensation=None) -> dict:
     """Goal schedule -> IK -> DMP goal; (goal, load or estimate) -> coefficients -> Mixer."""
     grid = online.grid
     start_goal = np.tile([a[0] for a in grid.goal_axes], n_arms)
@@ -459,6 +477,9 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     builder.Connect(schedule.goal_output, coefficients.goal_input)
     builder.Connect(coefficients.coefficients_output, mixer.coefficients_input)
     parts = dict(goal_schedule=schedule, goal_ik=goal_ik, coefficients=coefficients)
+    if compensation is not None:
+        builder.Connect(goal_ik.goal_output, compensation.goal_input)
+        parts["compensation"] = compensation
     if online.probe_torque_nm is not None:
         tau = np.zeros(plant.num_velocities())
         for inst in instances:
@@ -495,9 +516,11 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
             builder.Connect(drive_port, encoder.state_input)
             drive_port = encoder.measured_output
             parts["encoder"] = encoder
-        builder.Connect(dmp.desired_state_output, estimator.gear_input)
+        builder.Connect(gear_port, estimator.gear_input)
         builder.Connect(drive_port, estimator.drive_input)
         builder.Connect(estimator.load_output, coefficients.load_input)
+        if compensation is not None:
+            builder.Connect(estimator.load_output, compensation.load_input)
         parts["estimator"] = estimator
         if online.adapt:
             from pydrake.systems.primitives import Adder
@@ -507,11 +530,23 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
             builder.Connect(goal_ik.goal_output, correction.goal_input)
             builder.Connect(estimator.load_output, correction.load_input)
             builder.Connect(estimator.stiffness_output, correction.stiffness_input)
+            if compensation is not None:
+                builder.Connect(estimator.stiffness_output, compensation.stiffness_input)
+                builder.Connect(estimator.damping_output, compensation.damping_input)
             adder = builder.AddNamedSystem("f2_adder", Adder(2, arm.n_joints * n_arms))
             builder.Connect(mixer.f2_output, adder.get_input_port(0))
             builder.Connect(correction.correction_output, adder.get_input_port(1))
             builder.Connect(adder.get_output_port(0), dmp.f2_input)
             parts.update(identifier=estimator, correction=correction)
+    if compensation is not None:
+        order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                           for nm in arm.joint_names] for inst in instances]).ravel()
+        if "encoder" in parts:
+            builder.Connect(parts["encoder"].measured_output, compensation.drive_input)
+        else:
+            if not np.array_equal(order, np.arange(order.size)):
+                compensation.drive_index = order
+            builder.Connect(plant.get_state_output_port(), compensation.drive_input)
     return parts
 
 

@@ -1,5 +1,6 @@
 """Issue 9: goal and load as ports, f2 mixed inside the Diagram, the load estimated online."""
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -18,8 +19,8 @@ from dmp_drake.errors import DmpDrakeError, UsageError
 from dmp_drake.evaluation import mixture_batch
 from dmp_drake.mixing import OutsideGridError
 from dmp_drake.online import evaluate_unknown_load, run_online
-from dmp_drake.systems import (CanonicalSystem, DmpSystem, GoalIK, LoadEstimator, Mixer,
-                               MixingCoefficients)
+from dmp_drake.systems import (CanonicalSystem, DmpSystem, GoalChangeFeedforward, GoalIK,
+                               LoadEstimator, Mixer, MixingCoefficients)
 from dmp_drake.weights import load_weights
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -241,6 +242,80 @@ def test_run_online_is_strict_json_and_reaches_a_switched_goal(arm, weights):
     for key in ("goal_m", "load_kg", "final_position_m", "error_m", "hold_position_m",
                 "joint_limit_violation_rad", "estimated_load_hold_kg"):
         assert key in r
+
+
+# -- after a goal change: GoalChangeFeedforward ---------------------------------------------
+def test_quintic_plan_meets_its_boundary_conditions():
+    rng = np.random.default_rng(3)
+    p0, v0, a0, p1 = (rng.normal(size=6) for _ in range(4))
+    D = rng.uniform(0.3, 2.0, 6)
+    coef = GoalChangeFeedforward.quintic(p0, v0, a0, p1, D)
+    for s, want in ((np.zeros(6), (p0, v0, a0)), (D, (p1, 0.0, 0.0))):
+        for got, w in zip(GoalChangeFeedforward.evaluate(coef, s, p1), want):
+            np.testing.assert_allclose(got, w, atol=1e-9)
+
+
+# worst switches of the grid for the DMP alone (inward, outward, short), heaviest load
+SWITCHES = [([0.25, 0.02], [0.50, 0.00]), ([0.43, -0.05], [0.25, 0.03]),
+            ([0.31, 0.03], [0.50, -0.02]), ([0.49, -0.04], [0.50, 0.05])]
+
+
+def _switched(arm, weights, feedforward, **options):
+    opts = dataclasses.replace(OnlineOptions.from_weights(weights, **options),
+                               goal_change_feedforward=feedforward)
+    engine = RolloutEngine(arm=arm, config=weights.config, hold_s=1.0, online=opts)
+    goals = np.array([a for a, _ in SWITCHES])
+    new = np.array([b for _, b in SWITCHES])
+    n = len(SWITCHES)
+    return engine.run(Batch(goals, np.full(n, 0.6), np.tile(weights.f1, (n, 1, 1)),
+                            np.zeros((n,) + weights.f2.shape[1:]), switch_goals_m=new,
+                            switch_at_s=np.ones(n)))
+
+
+def test_goal_change_feedforward_brings_the_link_to_the_switched_goal(arm, weights):
+    """The DMP alone leaves these switches 2.2-3.5 mm off at T + 1 s (the damper's lag,
+    c / k = 0.6 s); with the feed-forward the link arrives at T (the plan ends there) to
+    within the engine's accuracy (0.68 mm worst over 1,430 grid switches)."""
+    alone = _switched(arm, weights, False)
+    ff = _switched(arm, weights, True)
+    assert alone.hold_error_m.max() > 2e-3
+    assert ff.hold_error_m.max() < 0.5e-3 and ff.error_m.max() < 1e-3
+    assert ff.joint_limit_violation_rad.max() == 0.0
+    hidden = _switched(arm, weights, True, estimate_load=True)  # the estimate feeds the plan
+    assert hidden.hold_error_m.max() < 0.5e-3
+
+
+def test_goal_change_feedforward_is_silent_without_a_change(arm, weights):
+    """Switching to the same goal: the DMP's command passes through bit for bit."""
+    opts = OnlineOptions.from_weights(weights)
+    engine = RolloutEngine(arm=arm, config=weights.config, hold_s=1.0, online=opts)
+    goals = np.array([[0.41, 0.02], [0.30, -0.03]])
+    base = Batch(goals, [0.4, 0.55], np.tile(weights.f1, (2, 1, 1)),
+                 np.zeros((2,) + weights.f2.shape[1:]))
+    same = dataclasses.replace(base, switch_goals_m=goals, switch_at_s=np.ones(2))
+    a, b = engine.run(base), engine.run(same)
+    np.testing.assert_array_equal(a.final_position_m, b.final_position_m)
+    np.testing.assert_array_equal(a.hold_position_m, b.hold_position_m)
+
+
+def test_static_stiffness_after_a_switch_is_the_spring(arm, weights):
+    """A push during the hold after a switched, feed-forward-planned movement deflects the
+    link as the spring k alone would (the plan reads the link state only at the change)."""
+    T, at, probe = weights.config.duration_s, 3.0, 0.05
+    theta = {}
+    for name, extra in (("ref", {}), ("probe", dict(probe_torque_nm=(probe, probe),
+                                                    probe_at_s=at))):
+        opts = OnlineOptions.from_weights(weights, **extra)
+        engine = RolloutEngine(arm=arm, bank_size=1, config=weights.config, hold_s=5.0,
+                               online=opts)
+        log = engine.run_log(Batch(np.array([[0.43, -0.05]]), [0.6], weights.f1,
+                                   np.zeros((1,) + weights.f2.shape[1:]),
+                                   switch_goals_m=np.array([[0.25, 0.03]]), switch_at_s=[1.0]))
+        theta[name] = log.drive_at(T + 5.0)[0]
+    d = theta["probe"] - theta["ref"]
+    dG = arm.gravity_torque(theta["probe"], 0.6) - arm.gravity_torque(theta["ref"], 0.6)
+    k_eff = (probe - dG) / d
+    np.testing.assert_allclose(k_eff, arm.stiffness, rtol=0.02)
 
 
 @pytest.mark.parametrize("switch, error", [
