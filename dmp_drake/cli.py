@@ -257,6 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
                     help="seed of the random goals and loads")
     _add_weights(be)
+    be.add_argument("--training", action="store_true",
+                    help="instead: training against the engine on the same rollouts (the "
+                         "engine at bench and at training length, then a short real training "
+                         "of each stage, its batches replayed through the engine)")
+    be.add_argument("--updates", type=_bounded_int(1, 100), default=None,
+                    help="with --training: updates per stage (default 3)")
+    be.add_argument("--protocol", choices=("paper", "fast"), default=None,
+                    help="with --training: the protocol trained (default paper)")
 
     ro = sub.add_parser("robustness", formatter_class=fmt,
                         help="error against spring, damper and load errors of the plant")
@@ -588,6 +596,12 @@ def cmd_reproduce(args) -> int:
 def cmd_bench(args) -> int:
     from .arm import load_model
     from .bench import bench
+    if args.training:
+        return _bench_training(args)
+    for flag, value in (("--updates", args.updates), ("--protocol", args.protocol)):
+        if value is not None:
+            from .errors import UsageError
+            raise UsageError(f"{flag} only applies with --training")
     executor, workers, close = _executor(args)
     try:
         r = bench(load_model(args.model), n_naive=args.naive, n_engine=args.engine,
@@ -609,6 +623,35 @@ def cmd_bench(args) -> int:
               f"{1e3 * r['max_abs_difference_m']:.4f} mm (must be <= 0.25 mm: "
               f"{'ok' if r['agree'] else 'FAILED'})")
     return 0 if r["agree"] else 1
+
+
+def _bench_training(args) -> int:
+    from .arm import load_model
+    from .bench import training_bench
+    executor, workers, close = _executor(args)
+    try:
+        r = training_bench(load_model(args.model), workers=workers, executor=executor,
+                           updates=args.updates or 3, protocol=args.protocol or "paper",
+                           n_engine=args.engine, seed=args.seed, weights_path=args.weights)
+    finally:
+        close()
+    if args.json:
+        _print_json(r)
+        return 0
+    for key, e in r["engine"].items():
+        print(f"engine, {e['rollout_s']:g} s rollouts ({key.replace('_', ' ')}): "
+              f"{e['rollouts_per_s']:8.1f} rollouts/s")
+    print(f"{r['protocol']} protocol, {r['updates']} updates per stage, {r['workers']} workers; "
+          "engine = the same batches replayed through engine.run:")
+    for t in r["training"]:
+        print(f"  {t['stage']} {t['loop']:<8} {t['rollouts']:6d} rollouts of {t['rollout_s']:g} s: "
+              f"training {t['rollouts_per_s']:7.1f}/s, engine {t['engine_rollouts_per_s']:7.1f}/s, "
+              f"ratio {t['ratio']:.3f}"
+              + ("" if t["utilisation_ratio"] is None else
+                 f"; workers busy {100 * t['worker_utilisation']:.1f} % vs "
+                 f"{100 * t['engine_worker_utilisation']:.1f} %, ratio "
+                 f"{t['utilisation_ratio']:.3f}"))
+    return 0
 
 
 # -- robustness -------------------------------------------------------------------------------

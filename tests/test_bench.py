@@ -1,0 +1,52 @@
+"""``dmp-drake bench --training``: runs and reports sane fields (no timing assertions)."""
+
+import numpy as np
+import pytest
+
+from dmp_drake.arm import load_model
+from dmp_drake.bench import TRAINING_LOOPS, training_bench
+from dmp_drake.cli import main
+from dmp_drake.mixing import NodeGrid
+
+ARM = load_model("planar2")
+TINY_GRID = NodeGrid.planar(xs=(0.45, 0.5), ys=(0.0, 0.05), loads_kg=(0.3, 0.6))
+
+
+def test_training_bench_reports_training_and_engine_on_the_same_rollouts():
+    r = training_bench(ARM, workers=2, updates=2, protocol="fast", n_engine=20, grid=TINY_GRID)
+    assert r["engine"]["bench_length"]["rollout_s"] == pytest.approx(2.0)
+    assert r["engine"]["training_length"]["rollout_s"] == pytest.approx(3.0)
+    assert all(e["rollouts_per_s"] > 0 for e in r["engine"].values())
+    assert [(t["stage"], t["loop"]) for t in r["training"]] == [
+        (s, loop) for s in ("f1", "f2") for loop in TRAINING_LOOPS]
+    for t in r["training"]:
+        # 2 updates: 10 new + 1 noise-free, then 5 new + 1, per job and f1 case
+        jobs = 2 * 10 if t["stage"] == "f1" else TINY_GRID.n_nodes
+        assert t["batches"] == [11 * jobs, 6 * jobs]
+        assert t["rollouts"] == 17 * jobs and t["rollout_s"] == pytest.approx(3.0)
+        assert np.isclose(t["ratio"], t["rollouts_per_s"] / t["engine_rollouts_per_s"])
+        assert t["seconds"] > 0 and t["engine_seconds"] > 0
+        assert 0 < t["worker_utilisation"] <= 1.01 and 0 < t["engine_worker_utilisation"] <= 1.01
+        assert np.isclose(t["utilisation_ratio"],
+                          t["worker_utilisation"] / t["engine_worker_utilisation"])
+    assert r["training"][0]["checkpoint_every_s"] == 0 and r["training"][1]["overlap"]
+
+
+def test_bench_training_prints_a_line_per_stage_and_loop(capsys, monkeypatch):
+    import dmp_drake.bench as bench_module
+    fake = dict(engine={"bench_length": dict(rollout_s=2.0, rollouts_per_s=800.0)},
+                protocol="paper", updates=3, workers=2,
+                training=[dict(stage="f2", loop="overlap", rollouts=100, rollout_s=3.0,
+                               rollouts_per_s=500.0, engine_rollouts_per_s=510.0, ratio=0.98,
+                               worker_utilisation=0.97, engine_worker_utilisation=0.99,
+                               utilisation_ratio=0.98)])
+    monkeypatch.setattr(bench_module, "training_bench", lambda *a, **k: fake)
+    assert main(["bench", "--training", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "engine, 2 s rollouts (bench length):    800.0 rollouts/s" in out
+    assert "f2 overlap" in out and "ratio 0.980" in out and "busy 97.0 %" in out
+
+
+def test_training_options_need_training(capsys):
+    assert main(["bench", "--updates", "2"]) == 2
+    assert "--updates only applies with --training" in capsys.readouterr().err
