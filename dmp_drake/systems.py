@@ -1239,6 +1239,12 @@ class GoalChangeFeedforward(LeafSystem):
     link with a motion, and a lag, nothing was trained for; with the DMP alone the worst grid
     switch at t = 1 s is still 3.5 mm off at T + 1 s, decaying with c / k.
 
+    **When.** A change before ``handover_s`` (default T / 2) is left to the DMP alone until
+    then: early in the movement the link moves fast (6 rad/s at t = 0.3 s for planar2), f1 is
+    still strong and rescaled to the new goal, and a plan from that state would overshoot
+    (0.55 rad past a joint limit on grid switches at t = 0.3 s); from T / 2 on the plan takes
+    over from wherever the link is. A change after it is planned at once.
+
     **What it does.** At the change (time t_s) it reads the link state (theta_s,
     dtheta_s) once and plans a link path theta_d(t): the quintic (minimum-jerk family, Flash &
     Hogan 1985) from (theta_s, dtheta_s, ddtheta_s) to (theta*, 0, 0) in
@@ -1269,12 +1275,14 @@ class GoalChangeFeedforward(LeafSystem):
     """
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, arrive_at_s: float,
-                 min_duration_s: float = 0.5, load_kg=None, drive_index=None):
+                 min_duration_s: float = 0.5, handover_s: float | None = None, load_kg=None,
+                 drive_index=None):
         super().__init__()
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         if not (arrive_at_s > 0 and min_duration_s > 0):
             raise ValueError("arrive_at_s and min_duration_s must be > 0")
         self.arrive_at_s, self.min_duration_s = float(arrive_at_s), float(min_duration_s)
+        self.handover_s = 0.5 * self.arrive_at_s if handover_s is None else float(handover_s)
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
         n, B = arm.n_joints, self.n_arms
         N = n * B
@@ -1294,9 +1302,10 @@ class GoalChangeFeedforward(LeafSystem):
         # when unconnected
         self.stiffness_input = self.DeclareVectorInputPort("stiffness", N)
         self.damping_input = self.DeclareVectorInputPort("damping", N)
-        # state: [started, active (B), t_s (B), duration (B), then N each: goal at the last
-        #         update, the plan's 6 polynomial coefficients, q (next), gear out, dgear out]
-        self._n_state = 1 + 3 * B + 10 * N
+        # state: [started, active (B), t_s (B), duration (B), pending (B), then N each: goal
+        #         at the last update, the plan's 6 polynomial coefficients, q (next), gear out,
+        #         dgear out]
+        self._n_state = 1 + 4 * B + 10 * N
         self.DeclareDiscreteState(self._n_state)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
@@ -1324,8 +1333,9 @@ class GoalChangeFeedforward(LeafSystem):
 
     def _split(self, x):
         B, N = self.n_arms, self.arm.n_joints * self.n_arms
-        head = (x[0], x[1:1 + B], x[1 + B:1 + 2 * B], x[1 + 2 * B:1 + 3 * B])
-        i0 = 1 + 3 * B
+        head = (x[0], x[1:1 + B], x[1 + B:1 + 2 * B], x[1 + 2 * B:1 + 3 * B],
+                x[1 + 3 * B:1 + 4 * B])
+        i0 = 1 + 4 * B
         goal = x[i0:i0 + N]
         coef = x[i0 + N:i0 + 7 * N].reshape(6, N)
         q, gear, gear_dot = (x[i0 + (7 + i) * N:i0 + (8 + i) * N] for i in range(3))
@@ -1382,7 +1392,8 @@ class GoalChangeFeedforward(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(0).get_value()
-        started, active, t_s, duration, goal0, coef, q, _, _ = self._split(x)
+        started, active, t_s, duration, pending, goal0, coef, q, gear0, gear_dot0 = \
+            self._split(x)
         n, B = self.arm.n_joints, self.n_arms
         N = n * B
         t = context.get_time()
@@ -1391,22 +1402,27 @@ class GoalChangeFeedforward(LeafSystem):
         changed = np.zeros(B, dtype=bool)
         if started:
             changed = np.any(np.abs(goal - goal0).reshape(B, n) > 1e-12, axis=1)
-        active, t_s, duration = (active > 0.5) | changed, t_s.copy(), duration.copy()
+        # a change before the handover time waits for it (the DMP alone handles it until then)
+        pending = (pending > 0.5) | changed
+        start = pending & (t >= self.handover_s - 1e-9)
+        pending = pending & ~start
+        was = active > 0.5
+        active, t_s, duration = was | start, t_s.copy(), duration.copy()
         coef, q = coef.copy(), q.copy()
         gear, gear_dot = np.zeros(N), np.zeros(N)
         if active.any():
             load = self._load(context)
             k, c = self._springs(context)
-            if changed.any():
+            if start.any():
                 drive = self.drive_input.Eval(context)
                 if self.drive_index is not None:
                     drive = np.concatenate([drive[self.drive_index], drive[N + self.drive_index]])
                 theta, theta_dot = drive[:N], drive[N:]
-                fresh = np.repeat(changed, n)
+                fresh = np.repeat(start, n)
                 # where the gear is now: the DMP's, or the running plan's after an earlier change
-                was = np.repeat(x[1:1 + B] > 0.5, n)
-                q_now = np.where(was, x[1 + 3 * B + 8 * N:1 + 3 * B + 9 * N], ys[:N])
-                qd_now = np.where(was, x[1 + 3 * B + 9 * N:], ys[N:])
+                planned = np.repeat(was, n)
+                q_now = np.where(planned, q, ys[:N])
+                qd_now = np.where(planned, gear_dot0, ys[N:])
                 M, r = self.dynamics(theta, theta_dot, load)
                 rhs = k * (q_now - theta) + c * (qd_now - theta_dot) - r
                 acc = np.linalg.solve(M, rhs.reshape(B, n, 1)).ravel()
@@ -1414,8 +1430,8 @@ class GoalChangeFeedforward(LeafSystem):
                 plan = self.quintic(theta, theta_dot, acc, goal, np.full(N, D))
                 coef = np.where(fresh[None], plan, coef)
                 q = np.where(fresh, q_now, q)
-                t_s = np.where(changed, t, t_s)
-                duration = np.where(changed, D, duration)
+                t_s = np.where(start, t, t_s)
+                duration = np.where(start, D, duration)
             p, v, a = self._plan_at(coef, t_s, duration, goal, t + 0.5 * self.period_s)
             M, r = self.dynamics(p, v, load)
             F = (M @ a.reshape(B, n, 1)).ravel() + r + k * p + c * v
@@ -1423,13 +1439,13 @@ class GoalChangeFeedforward(LeafSystem):
             gear = np.where(on, q, 0.0)
             gear_dot = np.where(on, (F - k * q) / c, 0.0)
             q = np.where(on, F / k + (q - F / k) * np.exp(-self.period_s * k / c), 0.0)
-        new = np.concatenate([[1.0], active, t_s, duration, goal, coef.ravel(), q, gear,
-                              gear_dot])
+        new = np.concatenate([[1.0], active, t_s, duration, pending, goal, coef.ravel(), q,
+                              gear, gear_dot])
         discrete_state.get_mutable_vector(0).SetFromVector(new)
 
     def _calc_gear(self, context, output):
         x = context.get_discrete_state(0).get_value()
-        _, active, _, _, _, _, _, gear, gear_dot = self._split(x)
+        _, active, _, _, _, _, _, _, gear, gear_dot = self._split(x)
         ys = self.desired_state_input.Eval(context)
         if not np.any(active > 0.5):
             output.SetFromVector(ys)

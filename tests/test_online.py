@@ -260,16 +260,16 @@ SWITCHES = [([0.25, 0.02], [0.50, 0.00]), ([0.43, -0.05], [0.25, 0.03]),
             ([0.31, 0.03], [0.50, -0.02]), ([0.49, -0.04], [0.50, 0.05])]
 
 
-def _switched(arm, weights, feedforward, **options):
+def _switched(arm, weights, feedforward, at_s=1.0, switches=SWITCHES, **options):
     opts = dataclasses.replace(OnlineOptions.from_weights(weights, **options),
                                goal_change_feedforward=feedforward)
     engine = RolloutEngine(arm=arm, config=weights.config, hold_s=1.0, online=opts)
-    goals = np.array([a for a, _ in SWITCHES])
-    new = np.array([b for _, b in SWITCHES])
-    n = len(SWITCHES)
+    goals = np.array([a for a, _ in switches])
+    new = np.array([b for _, b in switches])
+    n = len(switches)
     return engine.run(Batch(goals, np.full(n, 0.6), np.tile(weights.f1, (n, 1, 1)),
                             np.zeros((n,) + weights.f2.shape[1:]), switch_goals_m=new,
-                            switch_at_s=np.ones(n)))
+                            switch_at_s=np.full(n, at_s)))
 
 
 def test_goal_change_feedforward_brings_the_link_to_the_switched_goal(arm, weights):
@@ -283,6 +283,15 @@ def test_goal_change_feedforward_brings_the_link_to_the_switched_goal(arm, weigh
     assert ff.joint_limit_violation_rad.max() == 0.0
     hidden = _switched(arm, weights, True, estimate_load=True)  # the estimate feeds the plan
     assert hidden.hold_error_m.max() < 0.5e-3
+
+
+def test_an_early_change_waits_for_the_handover(arm, weights):
+    """At t = 0.3 s the link moves at ~6 rad/s: planned at once it would overshoot 0.55 rad
+    past the elbow's limit on the second switch; the plan starts at T / 2 instead."""
+    early = [([0.26, -0.05], [0.45, 0.05]), ([0.25, 0.01], [0.28, 0.03])]
+    out = _switched(arm, weights, True, at_s=0.3, switches=early, estimate_load=True)
+    assert out.joint_limit_violation_rad.max() == 0.0
+    assert out.hold_error_m.max() < 0.5e-3 and out.error_m.max() < 1e-3
 
 
 def test_goal_change_feedforward_is_silent_without_a_change(arm, weights):
