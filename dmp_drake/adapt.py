@@ -44,8 +44,8 @@ def static_stiffness(arm: ArmModel, weights, goal_m, load_kg: float, *,
     the static balance k (q - theta) + tau = G(theta, m) with the gear unchanged. It equals the
     plant's spring k when the controller does not react to the push; feedback on the link
     error would raise it. ``freeze``: the identifier stops at T + settle_s (before the push),
-    so the push is not learnt as a model change; ``freeze=False`` shows what happens when it
-    keeps identifying. Returns k_eff, the plant's k, their ratio and the deflections.
+    so the push is not learnt as a model change (without ``adapt``, the load estimator stops
+    at T, its default); ``freeze=False`` shows what happens when either keeps identifying. Returns k_eff, the plant's k, their ratio and the deflections.
     """
     T = weights.config.duration_s
     goal = check_goal(arm, weights, goal_m)
@@ -60,7 +60,7 @@ def static_stiffness(arm: ArmModel, weights, goal_m, load_kg: float, *,
     base = _options(weights, unknown_load=unknown_load, encoder_noise_rad=encoder_noise_rad,
                     extrapolate=False, adapt=adapt)
     base = dataclasses.replace(base, identify_until_s=at if (adapt and freeze) else None,
-                               goal_switch=False)
+                               freeze_load_estimate_at_T=bool(freeze), goal_switch=False)
     batch = Batch(goal[None], [load], weights.f1, np.zeros((1,) + weights.f2.shape[1:]),
                   seeds=[seed * 1_000_000.0])
     theta = {}

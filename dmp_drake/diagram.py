@@ -77,6 +77,8 @@ class OnlineOptions:
     estimator_period_s: float = DEFAULT_ESTIMATOR_PERIOD_S
     estimator_sigma: float = 1e-3
     estimator_ignore_before_s: float = 0.0
+    # the LoadEstimator stops at T: a push in the hold is not learnt as load (LoadEstimator)
+    freeze_load_estimate_at_T: bool = True
     goal_switch: bool = True  # False: goals are constant per rollout (a faster Diagram)
     # self-calibration (issue 13): a PlantIdentifier (m, k, c) replaces the LoadEstimator and a
     # RestOffsetCorrection is added to the mixed f2 (implies the load is estimated)
@@ -428,6 +430,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     if online is not None:
         parts = _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer,
                             time_step=time_step, gear_port=gear_port,
+                            duration_s=config.duration_s,
                             compensation=compensation)
 
     period = log_period_s or time_step or 0.005
@@ -459,7 +462,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
 
 
 def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
-                time_step, gear_port, compensation=None) -> dict:
+                time_step, gear_port, duration_s, compensation=None) -> dict:
     """Goal schedule -> IK -> DMP goal; (goal, load or estimate) -> coefficients -> Mixer."""
     grid = online.grid
     start_goal = np.tile([a[0] for a in grid.goal_axes], n_arms)
@@ -505,6 +508,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
                 arm, n_arms=n_arms, period_s=online.estimator_period_s,
                 sigma=online.estimator_sigma, hold_step_s=time_step,
                 ignore_before_s=online.estimator_ignore_before_s,
+                until_s=duration_s if online.freeze_load_estimate_at_T else None,
                 drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
         drive_port = plant.get_state_output_port()
         if online.encoder_noise_rad > 0:

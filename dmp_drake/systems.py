@@ -726,14 +726,21 @@ class LoadEstimator(LeafSystem):
     prior only once the arm lifts the load.
 
     Discrete, period ``period_s``: the first update (t = 0) stores the sample, every later one
-    adds the period that ends at it.
+    adds the period that ends at it, up to ``until_s`` (None: always). **An external force is
+    indistinguishable from load** in this equation: a push during the hold would be learnt as
+    a heavier load, the mixing would raise f2 and the joint would look 1.2-2.4x stiffer than
+    its spring (measured, planar2). The online Diagram therefore stops at the movement's end T
+    by default (``OnlineOptions.freeze_load_estimate_at_T``); a push before T is still taken
+    for load.
     """
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
-                 hold_step_s: float | None = None, ignore_before_s: float = 0.0):
+                 hold_step_s: float | None = None, ignore_before_s: float = 0.0,
+                 until_s: float | None = None):
         super().__init__()
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
+        self.until_s = np.inf if until_s is None else float(until_s)
         n, B = arm.n_joints, self.n_arms
         N = n * B
         prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
@@ -890,7 +897,7 @@ class LoadEstimator(LeafSystem):
         delta, theta, theta_dot, gear_v = self._sample(context)
         new_terms = self._model_terms(theta, theta_dot)
         A, b = A.copy(), b.copy()
-        if count > 0 and context.get_time() > self.ignore_before_s + 1e-9:
+        if count > 0 and self.ignore_before_s + 1e-9 < context.get_time() <= self.until_s + 1e-9:
             d0, th0, v0, gear_v0, p00, p10, r00, r10, M00, M10 = old
             p01, p11, r01, r11, M01, M11 = new_terms
             B = self.n_arms

@@ -231,6 +231,17 @@ def test_estimator_with_encoder_noise_is_seeded_and_still_converges(arm, weights
     assert abs(b.load_estimate_kg[1] - a.load_estimate_kg[0]) > 1e-6  # b's index 1: seed 4e6+1
 
 
+def test_a_push_in_the_hold_is_not_learnt_as_load(arm, weights):
+    """The load estimator stops at T by default, so the joint shows its spring's stiffness to
+    a push during the hold; left running it takes the push for load (1.2-2.4x stiffer)."""
+    from dmp_drake.adapt import static_stiffness
+    frozen = static_stiffness(arm, weights, [0.45, 0.0], 0.5, adapt=False, unknown_load=True)
+    np.testing.assert_allclose(frozen["ratio"], 1.0, atol=0.01)
+    running = static_stiffness(arm, weights, [0.45, 0.0], 0.5, adapt=False, unknown_load=True,
+                               freeze=False)
+    assert max(running["ratio"]) > 1.3
+
+
 # -- run_online, goal switches and refusals ----------------------------------------------------
 def test_run_online_is_strict_json_and_reaches_a_switched_goal(arm, weights):
     r = run_online(arm, weights, [0.45, 0.0], 0.5, unknown_load=True,

@@ -1,5 +1,6 @@
 """Measurements of issue 9 (docs/online/README.md): hidden load over the paper's 1,430
-evaluation rollouts, with and without encoder noise, goal switches, and engine throughput.
+evaluation rollouts, with and without encoder noise, and engine throughput (goal switches:
+measure_switch.py).
 
     .venv/bin/python docs/online/measure.py [--workers 2] > docs/online/measurements.json
 """
@@ -51,27 +52,7 @@ def main():
                                   workers=args.workers, seed=0)
     res["unknown_load_noise_1e-4"] = summarise_unknown_load(grid.goals_m, grid.loads_kg, noisy)
 
-    # goal switch at t = 1 s from every grid goal to another grid goal (a fixed permutation)
-    rng = np.random.default_rng(9)
-    perm = rng.permutation(len(grid))
-    switch = grid.goals_m[perm]
-    sw = evaluate_unknown_load(arm, w, grid.goals_m, grid.loads_kg, switch_goals_m=switch,
-                               switch_at_s=1.0, workers=args.workers, unknown_load=False)
-    jump = np.linalg.norm(switch - grid.goals_m, axis=1)
-    res["switch_known_load"] = dict(
-        max_error_m=float(sw.error_m.max()), max_hold_error_m=float(sw.hold_error_m.max()),
-        p95_hold_error_m=float(np.percentile(sw.hold_error_m, 95)),
-        max_jump_m=float(jump.max()), diverged=int((~sw.ok).sum()),
-        max_joint_limit_violation_rad=float(sw.joint_limit_violation_rad.max()))
-    sw2 = evaluate_unknown_load(arm, w, grid.goals_m, grid.loads_kg, switch_goals_m=switch,
-                                switch_at_s=1.0, workers=args.workers)
-    res["switch_unknown_load"] = dict(
-        max_error_m=float(sw2.error_m.max()), max_hold_error_m=float(sw2.hold_error_m.max()),
-        p95_hold_error_m=float(np.percentile(sw2.hold_error_m, 95)),
-        max_load_estimate_error_kg=float(np.max(np.abs(sw2.load_estimate_kg - grid.loads_kg))),
-        diverged=int((~sw2.ok).sum()))
     np.savez("/tmp/online_measure.npz", goals=grid.goals_m, loads=grid.loads_kg,
-             switch=switch, sw_hold=sw.hold_error_m, sw_T=sw.error_m, jump=jump,
              hidden_err=hidden.error_m, hidden_hold=hidden.hold_error_m,
              hidden_est=hidden.load_estimate_kg, noisy_est=noisy.load_estimate_kg,
              noisy_err=noisy.error_m, noisy_hold=noisy.hold_error_m)
