@@ -419,10 +419,12 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
         builder.Connect(mixer.f2_output, dmp.f2_input)
     gear_port = dmp.desired_state_output
     compensation = None
-    if online is not None and online.goal_switch and online.goal_change_feedforward:
+    if online is not None and online.goal_change_feedforward and (
+            online.goal_switch or online.adapt):
         compensation = builder.AddNamedSystem("goal_change_feedforward", GoalChangeFeedforward(
             arm, n_arms=n_arms, period_s=time_step or DEFAULT_COMPENSATION_PERIOD_S,
-            arrive_at_s=config.duration_s))
+            arrive_at_s=config.duration_s,
+            replan_at_s=0.5 * config.duration_s if online.adapt else None))
         builder.Connect(dmp.desired_state_output, compensation.desired_state_input)
         gear_port = compensation.gear_state_output
     connect_gear_side(builder, plant, instances, gear_port, simulated)

@@ -1274,7 +1274,15 @@ class GoalChangeFeedforward(LeafSystem):
     re-plans from the link state then.
 
     With issue 13's ``--adapt`` the identified k and c (ports ``stiffness``, ``damping``)
-    replace the model's in F and in the gear's filter.
+    replace the model's in F and in the gear's filter, and ``replan_at_s`` (T / 2 there) plans
+    the *same* goal anew from the link state at that time when the identified plant's damper
+    ratio c_hat / k_hat differs from the model's by more than ``damping_ratio_tol``. Why that
+    ratio: with the load hidden only k / m and c / m are identifiable, and a plant with k' =
+    s k, c' = s c behaves as the model with load m / s -- which the load estimate and the
+    mixing absorb (the trained f2 of the heavier load is then right). What they cannot absorb
+    is c' / k' != c / k: the deflection's time constant, which the trained f2's shaping
+    assumes. The plan from T / 2 then uses the identified (m, k, c) (their common scale drops
+    out of the gear command).
 
     Discrete, period h: the gear torque k q + c dq/dt is held at F(t + h/2) over each step and
     q advances exactly for that held value, q <- F/k + (q - F/k) exp(-h k / c). An arm whose
@@ -1283,13 +1291,16 @@ class GoalChangeFeedforward(LeafSystem):
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, arrive_at_s: float,
                  min_duration_s: float = 0.5, handover_s: float | None = None, load_kg=None,
-                 drive_index=None):
+                 drive_index=None, replan_at_s: float | None = None,
+                 damping_ratio_tol: float = 0.03):
         super().__init__()
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         if not (arrive_at_s > 0 and min_duration_s > 0):
             raise ValueError("arrive_at_s and min_duration_s must be > 0")
         self.arrive_at_s, self.min_duration_s = float(arrive_at_s), float(min_duration_s)
         self.handover_s = 0.5 * self.arrive_at_s if handover_s is None else float(handover_s)
+        self.replan_at_s = None if replan_at_s is None else float(replan_at_s)
+        self.damping_ratio_tol = float(damping_ratio_tol)
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
         n, B = arm.n_joints, self.n_arms
         N = n * B
@@ -1309,10 +1320,10 @@ class GoalChangeFeedforward(LeafSystem):
         # when unconnected
         self.stiffness_input = self.DeclareVectorInputPort("stiffness", N)
         self.damping_input = self.DeclareVectorInputPort("damping", N)
-        # state: [started, active (B), t_s (B), duration (B), pending (B), then N each: goal
-        #         at the last update, the plan's 6 polynomial coefficients, q (next), gear out,
-        #         dgear out]
-        self._n_state = 1 + 4 * B + 10 * N
+        # state: [started, active (B), t_s (B), duration (B), pending (B), checked (B), then N
+        #         each: goal at the last update, the plan's 6 polynomial coefficients,
+        #         q (next), gear out, dgear out]
+        self._n_state = 1 + 5 * B + 10 * N
         self.DeclareDiscreteState(self._n_state)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
@@ -1338,11 +1349,22 @@ class GoalChangeFeedforward(LeafSystem):
             c = np.clip(self.damping_input.Eval(context), 0.25 * c, 4.0 * c)
         return k, c
 
+    def mismatched(self, context) -> np.ndarray:
+        """Arms (B) whose identified damper-to-spring ratio c_hat / k_hat leaves the model's
+        c / k by more than ``damping_ratio_tol`` on some joint: the one mismatch the trained f2
+        and the mixing cannot absorb (see ``replan_at_s``)."""
+        if not (self.stiffness_input.HasValue(context) and self.damping_input.HasValue(context)):
+            return np.zeros(self.n_arms, dtype=bool)
+        k, c = self._springs(context)
+        ratio = (c / k) / (self._c / self._k)
+        return np.any(np.abs(ratio - 1).reshape(self.n_arms, -1) > self.damping_ratio_tol,
+                      axis=1)
+
     def _split(self, x):
         B, N = self.n_arms, self.arm.n_joints * self.n_arms
         head = (x[0], x[1:1 + B], x[1 + B:1 + 2 * B], x[1 + 2 * B:1 + 3 * B],
-                x[1 + 3 * B:1 + 4 * B])
-        i0 = 1 + 4 * B
+                x[1 + 3 * B:1 + 4 * B], x[1 + 4 * B:1 + 5 * B])
+        i0 = 1 + 5 * B
         goal = x[i0:i0 + N]
         coef = x[i0 + N:i0 + 7 * N].reshape(6, N)
         q, gear, gear_dot = (x[i0 + (7 + i) * N:i0 + (8 + i) * N] for i in range(3))
@@ -1399,7 +1421,7 @@ class GoalChangeFeedforward(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(0).get_value()
-        started, active, t_s, duration, pending, goal0, coef, q, gear0, gear_dot0 = \
+        started, active, t_s, duration, pending, checked, goal0, coef, q, gear0, gear_dot0 = \
             self._split(x)
         n, B = self.arm.n_joints, self.n_arms
         N = n * B
@@ -1411,6 +1433,10 @@ class GoalChangeFeedforward(LeafSystem):
             changed = np.any(np.abs(goal - goal0).reshape(B, n) > 1e-12, axis=1)
         # a change before the handover time waits for it (the DMP alone handles it until then)
         pending = (pending > 0.5) | changed
+        checked = checked > 0.5
+        if self.replan_at_s is not None and t >= self.replan_at_s - 1e-9 and not checked.all():
+            pending = pending | (self.mismatched(context) & ~checked & ~(active > 0.5))
+            checked = np.ones(B, dtype=bool)
         start = pending & (t >= self.handover_s - 1e-9)
         pending = pending & ~start
         was = active > 0.5
@@ -1446,13 +1472,13 @@ class GoalChangeFeedforward(LeafSystem):
             gear = np.where(on, q, 0.0)
             gear_dot = np.where(on, (F - k * q) / c, 0.0)
             q = np.where(on, F / k + (q - F / k) * np.exp(-self.period_s * k / c), 0.0)
-        new = np.concatenate([[1.0], active, t_s, duration, pending, goal, coef.ravel(), q,
-                              gear, gear_dot])
+        new = np.concatenate([[1.0], active, t_s, duration, pending, checked, goal,
+                              coef.ravel(), q, gear, gear_dot])
         discrete_state.get_mutable_vector(0).SetFromVector(new)
 
     def _calc_gear(self, context, output):
         x = context.get_discrete_state(0).get_value()
-        _, active, _, _, _, _, _, _, gear, gear_dot = self._split(x)
+        _, active, _, _, _, _, _, _, _, gear, gear_dot = self._split(x)
         ys = self.desired_state_input.Eval(context)
         if not np.any(active > 0.5):
             output.SetFromVector(ys)

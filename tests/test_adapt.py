@@ -65,16 +65,20 @@ def test_adapt_on_an_exact_plant_changes_the_error_by_less_than_100_um(arm, weig
     assert np.max(np.abs(adapt.stiffness_estimate / np.array(arm.stiffness) - 1)) < 5e-3
 
 
-def test_adapt_removes_most_of_a_spring_error(arm, weights):
-    """k x 0.9, load hidden: > 10 mm at T + 1 s without adapt, <= 2.5 mm with it (the
-    remainder is the transient of the equivalent plant's damper, see docs/adapt)."""
+@pytest.mark.parametrize("k, c", [(0.9, 1.0), (1.1, 0.8), (0.9, 1.2)])
+def test_adapt_removes_spring_and_damper_errors(arm, weights, k, c):
+    """Load hidden: > 5 mm at T + 1 s without adapt. With it, the identified damper ratio
+    c/k differs from the model's, so GoalChangeFeedforward plans the rest of the movement from
+    T/2 with the identified plant: measured 0.15-0.47 mm at T and T + 1 s over 90 rollouts per
+    case (docs/adapt); 1 mm here."""
     r0 = run_online(arm, weights, [0.5, 0.05], 0.6, unknown_load=True,
-                    plant=arm.with_plant_scales(0.9, 1.0))
+                    plant=arm.with_plant_scales(k, c))
     r1 = run_online(arm, weights, [0.5, 0.05], 0.6, unknown_load=True, adapt=True,
-                    plant=arm.with_plant_scales(0.9, 1.0))
-    assert r0["hold_error_m"] > 10e-3 and r1["hold_error_m"] <= 2.5e-3
+                    plant=arm.with_plant_scales(k, c))
+    assert r0["hold_error_m"] > 5e-3
+    assert r1["hold_error_m"] <= 1e-3 and r1["error_m"] <= 1e-3
     assert r1["adapt"] and len(r1["estimated_stiffness"]) == 2
-    assert r1["plant_stiffness"] == [9.0, 9.0]
+    assert r1["plant_stiffness"] == [10.0 * k] * 2
 
 
 def test_static_stiffness_is_the_plants_with_adapt(arm, weights):

@@ -2,7 +2,9 @@
 
 Subset of the paper's 1,430 evaluation rollouts: goals every 20 mm over the grid x the five
 evaluation loads (390 rollouts), load hidden from the controller, prior 0.45 kg. Run:
-    .venv/bin/python docs/adapt/measure.py [--workers 2] [--noise 1e-4]
+    .venv/bin/python docs/adapt/measure.py [--workers 2] [--noise 1e-4] [--step 0.02]
+        [--out NAME] [--adapt-only]
+(--step 0.01: the paper's 1,430 rollouts.)
 """
 import argparse
 import json
@@ -24,6 +26,8 @@ p = argparse.ArgumentParser()
 p.add_argument("--workers", type=int, default=2)
 p.add_argument("--noise", type=float, default=0.0)
 p.add_argument("--step", type=float, default=0.02)
+p.add_argument("--out", default=None, help="file name in docs/adapt (default by --noise)")
+p.add_argument("--adapt-only", action="store_true", help="skip the rows without adapt")
 a = p.parse_args()
 arm = load_model("planar2")
 w = load_weights(None, arm)
@@ -36,7 +40,7 @@ L = np.tile(loads_eval, len(goals))
 rows = []
 for vary, ks, cs in CASES:
     plant = arm.with_plant_scales(ks, cs)
-    for adapt in (False, True):
+    for adapt in ((True,) if a.adapt_only else (False, True)):
         t = time.time()
         out = evaluate_unknown_load(arm, w, G, L, workers=a.workers, adapt=adapt, plant=plant,
                                     encoder_noise_rad=a.noise)
@@ -61,7 +65,7 @@ for ks, cs in ((0.9, 1.0), (1.1, 1.0), (0.9, 0.8), (1.0, 1.0)):
         stiff.append(dict(k_scale=ks, c_scale=cs, adapt=adapt, freeze=freeze,
                           unknown_load=unknown, ratio=r["ratio"]))
         print(json.dumps(stiff[-1]), flush=True)
-name = "measurements.json" if a.noise == 0 else f"measurements_noise{a.noise:g}.json"
+name = a.out or ("measurements.json" if a.noise == 0 else f"measurements_noise{a.noise:g}.json")
 (HERE / name).write_text(json.dumps(dict(
     model=arm.name, rollouts=len(G), goal_step_m=a.step, loads_kg=loads_eval.tolist(),
     encoder_noise_rad=a.noise, rows=rows, static_stiffness=stiff), indent=1))
