@@ -31,7 +31,7 @@ from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
                       LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
-                      RestOffsetCorrection, GoalChangeFeedforward, StepTorque)
+                      GoalChangeFeedforward, StepTorque)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
 #: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
@@ -49,6 +49,10 @@ KNOWN_LOAD_VARIANCE_KG2 = 1e-12
 DEFAULT_GOAL_TIME_CONSTANT_S = 0.03
 # GoalChangeFeedforward's period in continuous Diagrams (discrete ones use their step)
 DEFAULT_COMPENSATION_PERIOD_S = 0.005
+#: with adapt, GoalChangeFeedforward plans the rest of every movement from this fraction of T
+#: with the identified plant (0.5 T gave 0.40 / 0.17 mm at T / T + 1 s on the exact plant,
+#: 0.75 T 0.18 / 0.14 mm, on every 3rd of the 1,430 rollouts)
+ADAPT_REPLAN_FRACTION = 0.75
 
 
 @dataclass(frozen=True)
@@ -80,10 +84,11 @@ class OnlineOptions:
     # the LoadEstimator stops at T: a push in the hold is not learnt as load (LoadEstimator)
     freeze_load_estimate_at_T: bool = True
     goal_switch: bool = True  # False: goals are constant per rollout (a faster Diagram)
-    # self-calibration (issue 13): a PlantIdentifier (m, k, c) replaces the LoadEstimator and a
-    # RestOffsetCorrection is added to the mixed f2 (implies the load is estimated)
-    # (with estimate_load False the true load is the identifier's m, known: k and c are then
-    # identifiable absolutely; hidden, only k / m and c / m are -- see docs/adapt)
+    # self-calibration (issue 13): a PlantIdentifier (m, k, c) beside the load estimator; at
+    # 0.75 T GoalChangeFeedforward re-plans the rest of the movement with the identified plant
+    # (with estimate_load False the
+    # true load pins the identifier's m: k and c are then identifiable absolutely; hidden, only
+    # k / m and c / m are -- see docs/adapt)
     adapt: bool = False
     adapt_k_rel_std: float = 0.02  # picks the scale of (m, k, c) the data leave open
     adapt_c_rel_std: float = 0.3
@@ -188,7 +193,7 @@ class RolloutDiagram:
     estimate_logger: object = None
     identifier: PlantIdentifier | None = None  # adapt: also the ``estimator`` (same ports)
     compensation: GoalChangeFeedforward | None = None  # switching online Diagrams
-    correction: RestOffsetCorrection | None = None
+    load_estimator: LoadEstimator | None = None  # the load for the mixing (hidden load)
     plant_arm: ArmModel | None = None  # the simulated arm when it is not ``arm`` (the model)
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
     _loads: list = field(default=None, repr=False)  # the load body of each arm
@@ -280,24 +285,25 @@ class RolloutDiagram:
         self.dmp.set_start(dmp_ctx, start)
         self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(n * j, -1))
         loads = np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,))
-        if self.identifier is not None and not self.online.estimate_load:
-            # adapt with the load known: the identifier's m is pinned at it
-            self.estimator.set_prior(self.estimator.GetMyMutableContextFromRoot(root), loads,
-                                     np.full(n, KNOWN_LOAD_VARIANCE_KG2))
-        elif self.estimator is None:  # a known load: mixed inside the Diagram from the parameter
+        if self.load_estimator is None:  # a known load: mixed from the parameter
             coeff_ctx = self.coefficients.GetMyMutableContextFromRoot(root)
             coeff_ctx.get_mutable_numeric_parameter(
                 self.coefficients.load_parameter).SetFromVector(loads)
-            if self.compensation is not None:
+            if self.compensation is not None and self.identifier is None:
                 self.compensation.set_load(
                     self.compensation.GetMyMutableContextFromRoot(root), loads)
-        else:
-            est_ctx = self.estimator.GetMyMutableContextFromRoot(root)
-            if load_prior_kg is not None or load_prior_variance_kg2 is not None:
-                default = self.estimator.GetMyContextFromRoot(root)
-                prior = default.get_numeric_parameter(self.estimator.prior_parameter).get_value() \
+        if self.identifier is not None and not self.online.estimate_load:
+            # adapt with the load known: the identifier's m is pinned at it
+            self.identifier.set_prior(self.identifier.GetMyMutableContextFromRoot(root), loads,
+                                      np.full(n, KNOWN_LOAD_VARIANCE_KG2))
+        elif load_prior_kg is not None or load_prior_variance_kg2 is not None:
+            for est in {id(e): e for e in (self.estimator, self.load_estimator)
+                        if e is not None}.values():
+                default = est.GetMyContextFromRoot(root)
+                prior = default.get_numeric_parameter(est.prior_parameter).get_value() \
                     if load_prior_kg is None else load_prior_kg
-                self.estimator.set_prior(est_ctx, prior, load_prior_variance_kg2)
+                est.set_prior(est.GetMyMutableContextFromRoot(root), prior,
+                              load_prior_variance_kg2)
         if self.encoder is not None:
             self.encoder.set_noise(self.encoder.GetMyMutableContextFromRoot(root),
                                    float(self.online.encoder_noise_rad),
@@ -414,9 +420,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
             coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms), groups=n_arms))
     builder.Connect(canonical.phase_output, dmp.phase_input)
     builder.Connect(canonical.phase_output, mixer.phase_input)
-    adapt = online is not None and online.adapt
-    if not adapt:
-        builder.Connect(mixer.f2_output, dmp.f2_input)
+    builder.Connect(mixer.f2_output, dmp.f2_input)
     gear_port = dmp.desired_state_output
     compensation = None
     if online is not None and online.goal_change_feedforward and (
@@ -424,7 +428,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
         compensation = builder.AddNamedSystem("goal_change_feedforward", GoalChangeFeedforward(
             arm, n_arms=n_arms, period_s=time_step or DEFAULT_COMPENSATION_PERIOD_S,
             arrive_at_s=config.duration_s,
-            replan_at_s=0.5 * config.duration_s if online.adapt else None))
+            replan_at_s=ADAPT_REPLAN_FRACTION * config.duration_s if online.adapt else None))
         builder.Connect(dmp.desired_state_output, compensation.desired_state_input)
         gear_port = compensation.gear_state_output
     connect_gear_side(builder, plant, instances, gear_port, simulated)
@@ -495,26 +499,28 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     if online.estimate_load or online.adapt:
         order = np.array([[plant.GetJointByName(nm, inst).position_start()
                            for nm in arm.joint_names] for inst in instances]).ravel()
-        if online.adapt:
-            if not np.array_equal(order, np.arange(order.size)):
+        arm_major = bool(np.array_equal(order, np.arange(order.size)))
+        estimator = identifier = None
+        if online.estimate_load:  # the load for the mixing: as without adapt
+            estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
+                arm, n_arms=n_arms, period_s=online.estimator_period_s,
+                sigma=online.estimator_sigma, hold_step_s=time_step,
+                ignore_before_s=online.estimator_ignore_before_s,
+                until_s=duration_s if online.freeze_load_estimate_at_T else None,
+                drive_index=None if arm_major else order))
+        if online.adapt:  # (m, k, c) for the mismatch test and the re-plan (and the statics)
+            if not arm_major:
                 raise ValueError("the identifier needs the plant's joints in arm-major order")
-            estimator = builder.AddNamedSystem("plant_identifier", PlantIdentifier(
+            identifier = builder.AddNamedSystem("plant_identifier", PlantIdentifier(
                 arm, n_arms=n_arms, period_s=online.estimator_period_s,
                 sigma=online.estimator_sigma, hold_step_s=time_step,
                 k_rel_std=online.adapt_k_rel_std, c_rel_std=online.adapt_c_rel_std,
                 prior_variance_kg2=online.adapt_load_std_kg ** 2,
                 ignore_before_s=online.estimator_ignore_before_s,
                 identify_until_s=online.identify_until_s))
-        else:
-            estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
-                arm, n_arms=n_arms, period_s=online.estimator_period_s,
-                sigma=online.estimator_sigma, hold_step_s=time_step,
-                ignore_before_s=online.estimator_ignore_before_s,
-                until_s=duration_s if online.freeze_load_estimate_at_T else None,
-                drive_index=None if np.array_equal(order, np.arange(order.size)) else order))
         drive_port = plant.get_state_output_port()
         if online.encoder_noise_rad > 0:
-            if not np.array_equal(order, np.arange(order.size)):
+            if not arm_major:
                 raise ValueError("the encoder model needs the plant's joints in arm-major order")
             encoder = builder.AddNamedSystem("encoder", EncoderNoise(
                 n_joints=arm.n_joints, n_arms=n_arms, period_s=online.estimator_period_s,
@@ -522,28 +528,22 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
             builder.Connect(drive_port, encoder.state_input)
             drive_port = encoder.measured_output
             parts["encoder"] = encoder
-        builder.Connect(gear_port, estimator.gear_input)
-        builder.Connect(drive_port, estimator.drive_input)
-        builder.Connect(estimator.load_output, coefficients.load_input)
+        for system in (estimator, identifier):
+            if system is not None:
+                builder.Connect(gear_port, system.gear_input)
+                builder.Connect(drive_port, system.drive_input)
+        if estimator is not None:
+            builder.Connect(estimator.load_output, coefficients.load_input)
+        # the estimates logged and reported: the identifier's (m, k, c) are one consistent set
+        parts["estimator"] = identifier if identifier is not None else estimator
+        parts["load_estimator"] = estimator
         if compensation is not None:
-            builder.Connect(estimator.load_output, compensation.load_input)
-        parts["estimator"] = estimator
-        if online.adapt:
-            from pydrake.systems.primitives import Adder
-            correction = builder.AddNamedSystem("rest_offset_correction", RestOffsetCorrection(
-                arm, n_arms=n_arms, alpha_z=dmp.alpha_z, beta_z=dmp.beta_z,
-                loads_kg=grid.loads_kg if coefficients.clamp_load else [0.0, np.inf]))
-            builder.Connect(goal_ik.goal_output, correction.goal_input)
-            builder.Connect(estimator.load_output, correction.load_input)
-            builder.Connect(estimator.stiffness_output, correction.stiffness_input)
+            builder.Connect(parts["estimator"].load_output, compensation.load_input)
+        if identifier is not None:
             if compensation is not None:
-                builder.Connect(estimator.stiffness_output, compensation.stiffness_input)
-                builder.Connect(estimator.damping_output, compensation.damping_input)
-            adder = builder.AddNamedSystem("f2_adder", Adder(2, arm.n_joints * n_arms))
-            builder.Connect(mixer.f2_output, adder.get_input_port(0))
-            builder.Connect(correction.correction_output, adder.get_input_port(1))
-            builder.Connect(adder.get_output_port(0), dmp.f2_input)
-            parts.update(identifier=estimator, correction=correction)
+                builder.Connect(identifier.stiffness_output, compensation.stiffness_input)
+                builder.Connect(identifier.damping_output, compensation.damping_input)
+            parts["identifier"] = identifier
     if compensation is not None:
         order = np.array([[plant.GetJointByName(nm, inst).position_start()
                            for nm in arm.joint_names] for inst in instances]).ravel()

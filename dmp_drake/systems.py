@@ -1175,62 +1175,6 @@ class PlantIdentifier(LeafSystem):
              r1, M0.ravel(), M1.ravel(), xs.ravel(), var]))
 
 
-class RestOffsetCorrection(LeafSystem):
-    r"""The f2 correction that moves the gear's rest offset to the identified plant.
-
-    Inputs ``goal_rad`` theta* (n_arms n, the DMP's joint goal = IK of the current goal),
-    ``load_kg`` m_hat (n_arms) and ``stiffness`` k_hat (n_arms n); output ``f2_correction``
-    (n_arms n), added to the mixed f2:
-
-        delta f2 = alpha_z beta_z (G(theta*, m_hat) / k_hat - G(theta*, m_mix) / k_model),
-
-    m_mix = m_hat held inside ``loads_kg`` (the trained range, as ``MixingCoefficients`` holds
-    it; m_mix = m_hat inside). At rest eq. (5) puts the gear at y = g + f2 / (alpha_z beta_z);
-    the trained f2 mixed for m_mix carries the model's rest offset G(theta*, m_mix) / k_model
-    (``tasks.static_f2``), so the sum carries G(theta*, m_hat) / k_hat, which holds a plant of
-    spring k_hat and load m_hat at theta*.
-    G(theta*, m) = G0(theta*) + m G1(theta*) from Drake's gravity forces, evaluated when the
-    goal changes. Pure feed-forward: it reads the estimates, never the link position, so the
-    joint keeps the plant's own stiffness. k_hat is held within [0.25, 4] x k_model.
-    """
-
-    def __init__(self, arm, *, n_arms: int = 1, alpha_z: float, beta_z: float,
-                 loads_kg=None):
-        super().__init__()
-        self.arm, self.n_arms = arm, int(n_arms)
-        loads = arm.grid.loads_kg if loads_kg is None else loads_kg
-        self.load_range = (float(np.min(loads)), float(np.max(loads)))
-        n = arm.n_joints
-        N = n * self.n_arms
-        self.gain = float(alpha_z) * float(beta_z)
-        self._k = np.tile(np.asarray(arm.stiffness, dtype=float), self.n_arms)
-        self._memo = [None, None]
-        self.goal_input = self.DeclareVectorInputPort("goal_rad", N)
-        self.load_input = self.DeclareVectorInputPort("load_kg", self.n_arms)
-        self.stiffness_input = self.DeclareVectorInputPort("stiffness", N)
-        self.correction_output = self.DeclareVectorOutputPort(
-            "f2_correction", N, self._calc,
-            prerequisites_of_calc={self.goal_input.ticket(), self.load_input.ticket(),
-                                   self.stiffness_input.ticket()})
-
-    def gravity_parts(self, goal_rad) -> tuple[np.ndarray, np.ndarray]:
-        """(G0, G1) (N each): G(theta*, m) = G0 + m G1 per arm."""
-        def compute():
-            n = self.arm.n_joints
-            th = np.asarray(goal_rad, dtype=float).reshape(self.n_arms, n)
-            g0 = np.concatenate([self.arm.gravity_torque(t, 0.0) for t in th])
-            g1 = np.concatenate([self.arm.gravity_torque(t, 1.0) for t in th]) - g0
-            return g0, g1
-        return _memo_by_value(self._memo, np.asarray(goal_rad), compute)
-
-    def _calc(self, context, output):
-        g0, g1 = self.gravity_parts(self.goal_input.Eval(context))
-        m = np.repeat(self.load_input.Eval(context), self.arm.n_joints)
-        k_hat = np.clip(self.stiffness_input.Eval(context), 0.25 * self._k, 4.0 * self._k)
-        m_mix = np.clip(m, *self.load_range)
-        output.SetFromVector(self.gain * ((g0 + m * g1) / k_hat - (g0 + m_mix * g1) / self._k))
-
-
 class GoalChangeFeedforward(LeafSystem):
     r"""After a goal change, the gear command that brings the *link* to the new goal (issue 9).
 
@@ -1274,15 +1218,14 @@ class GoalChangeFeedforward(LeafSystem):
     re-plans from the link state then.
 
     With issue 13's ``--adapt`` the identified k and c (ports ``stiffness``, ``damping``)
-    replace the model's in F and in the gear's filter, and ``replan_at_s`` (T / 2 there) plans
-    the *same* goal anew from the link state at that time when the identified plant's damper
-    ratio c_hat / k_hat differs from the model's by more than ``damping_ratio_tol``. Why that
-    ratio: with the load hidden only k / m and c / m are identifiable, and a plant with k' =
-    s k, c' = s c behaves as the model with load m / s -- which the load estimate and the
-    mixing absorb (the trained f2 of the heavier load is then right). What they cannot absorb
-    is c' / k' != c / k: the deflection's time constant, which the trained f2's shaping
-    assumes. The plan from T / 2 then uses the identified (m, k, c) (their common scale drops
-    out of the gear command).
+    replace the model's in F and in the gear's filter, and ``replan_at_s`` (0.75 T there) plans
+    the *same* goal anew from the link state at that time, with the identified (m, k, c). Why
+    unconditionally: with the load hidden only k / m and c / m are identifiable (their common
+    scale drops out of the gear command), and a spring error k' = s k alone looks like the load
+    m / s, which the mixing absorbs -- but a damper ratio c' / k' != c / k does not, and the
+    trained f2's shaping assumes the model's. A decision "replan only on mismatch" was tried
+    and dropped: it is discontinuous, and the engine's Richardson pair (10 / 20 ms) decided
+    differently near the threshold, which extrapolated to nonsense (0.32 rad past a limit).
 
     Discrete, period h: the gear torque k q + c dq/dt is held at F(t + h/2) over each step and
     q advances exactly for that held value, q <- F/k + (q - F/k) exp(-h k / c). An arm whose
@@ -1291,8 +1234,7 @@ class GoalChangeFeedforward(LeafSystem):
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, arrive_at_s: float,
                  min_duration_s: float = 0.5, handover_s: float | None = None, load_kg=None,
-                 drive_index=None, replan_at_s: float | None = None,
-                 damping_ratio_tol: float = 0.03):
+                 drive_index=None, replan_at_s: float | None = None):
         super().__init__()
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         if not (arrive_at_s > 0 and min_duration_s > 0):
@@ -1300,7 +1242,6 @@ class GoalChangeFeedforward(LeafSystem):
         self.arrive_at_s, self.min_duration_s = float(arrive_at_s), float(min_duration_s)
         self.handover_s = 0.5 * self.arrive_at_s if handover_s is None else float(handover_s)
         self.replan_at_s = None if replan_at_s is None else float(replan_at_s)
-        self.damping_ratio_tol = float(damping_ratio_tol)
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
         n, B = arm.n_joints, self.n_arms
         N = n * B
@@ -1349,17 +1290,6 @@ class GoalChangeFeedforward(LeafSystem):
             c = np.clip(self.damping_input.Eval(context), 0.25 * c, 4.0 * c)
         return k, c
 
-    def mismatched(self, context) -> np.ndarray:
-        """Arms (B) whose identified damper-to-spring ratio c_hat / k_hat leaves the model's
-        c / k by more than ``damping_ratio_tol`` on some joint: the one mismatch the trained f2
-        and the mixing cannot absorb (see ``replan_at_s``)."""
-        if not (self.stiffness_input.HasValue(context) and self.damping_input.HasValue(context)):
-            return np.zeros(self.n_arms, dtype=bool)
-        k, c = self._springs(context)
-        ratio = (c / k) / (self._c / self._k)
-        return np.any(np.abs(ratio - 1).reshape(self.n_arms, -1) > self.damping_ratio_tol,
-                      axis=1)
-
     def _split(self, x):
         B, N = self.n_arms, self.arm.n_joints * self.n_arms
         head = (x[0], x[1:1 + B], x[1 + B:1 + 2 * B], x[1 + 2 * B:1 + 3 * B],
@@ -1404,8 +1334,8 @@ class GoalChangeFeedforward(LeafSystem):
                          (6 * d - 3 * dv * D + 0.5 * da * D * D) / D ** 5])
 
     @staticmethod
-    def evaluate(coef, s, p1):
-        """(p, p', p'') of the plan at time s after its start (N each; held at p1 after)."""
+    def evaluate(coef, s):
+        """(p, p', p'') of the polynomial ``coef`` (6, N) at times s (N) after its start."""
         powers = np.stack([s ** i for i in range(6)])
         p = (coef * powers).sum(axis=0)
         v = sum(i * coef[i] * s ** (i - 1) for i in range(1, 6))
@@ -1415,7 +1345,7 @@ class GoalChangeFeedforward(LeafSystem):
     def _plan_at(self, coef, t_s, duration, goal, t):
         n = self.arm.n_joints
         s = np.repeat(np.clip(t - t_s, 0.0, duration), n)
-        p, v, a = self.evaluate(coef, s, goal)
+        p, v, a = self.evaluate(coef, s)
         after = np.repeat(t - t_s >= duration, n)
         return np.where(after, goal, p), np.where(after, 0.0, v), np.where(after, 0.0, a)
 
@@ -1435,7 +1365,7 @@ class GoalChangeFeedforward(LeafSystem):
         pending = (pending > 0.5) | changed
         checked = checked > 0.5
         if self.replan_at_s is not None and t >= self.replan_at_s - 1e-9 and not checked.all():
-            pending = pending | (self.mismatched(context) & ~checked & ~(active > 0.5))
+            pending = pending | (~checked & ~(active > 0.5))
             checked = np.ones(B, dtype=bool)
         start = pending & (t >= self.handover_s - 1e-9)
         pending = pending & ~start

@@ -1,4 +1,5 @@
-"""docs/adapt/error_vs_mismatch.png from measurements.json (written by measure.py)."""
+"""docs/adapt/error_vs_mismatch.png from measurements.json (and, if present,
+measurements_noise0.0001.json), both written by measure.py."""
 import json
 from pathlib import Path
 
@@ -22,6 +23,12 @@ for ax, field, title in zip(axes, ("max_error_m", "max_hold_error_m"), ("at T", 
         y = [1e3 * next(r[field] for r in rows if (r["k_scale"], r["c_scale"]) == k
                         and r["adapt"] == adapt) for k in keys]
         ax.plot(range(len(keys)), y, style, label=name)
+    noisy = HERE / "measurements_noise0.0001.json"
+    if noisy.exists():
+        nrows = json.loads(noisy.read_text())["rows"]
+        y = [1e3 * next(r[field] for r in nrows if (r["k_scale"], r["c_scale"]) == k
+                        and r["adapt"]) for k in keys]
+        ax.plot(range(len(keys)), y, "^--", label="adapt, 1e-4 rad encoder noise")
     ax.axhline(2.0, color="k", ls=":", lw=1, label="target 2 mm")
     ax.set_yscale("log")
     ax.set_xticks(range(len(keys)), labels, fontsize=8)

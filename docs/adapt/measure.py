@@ -48,6 +48,7 @@ for vary, ks, cs in CASES:
                    max_error_m=float(out.error_m.max()),
                    max_hold_error_m=float(out.hold_error_m.max()),
                    p95_hold_error_m=float(np.percentile(out.hold_error_m, 95)),
+                   max_joint_limit_violation_rad=float(out.joint_limit_violation_rad.max()),
                    diverged=int((~out.ok).sum()), seconds=round(time.time() - t, 1))
         if adapt:
             row["k_hat_over_m_hat_rel_error_max"] = float(np.max(np.abs(
