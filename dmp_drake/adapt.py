@@ -1,13 +1,15 @@
-"""Self-calibration (issue 13): the plant's springs and dampers identified online, f2 corrected.
+"""Self-calibration (issue 13): the plant's springs and dampers identified online, the rest of
+the movement planned with them.
 
-The learned f2 is feed-forward: it holds the link at the goal through the gear's rest offset
-G(theta*, m) / k of the *model*. ``adapt`` (``OnlineOptions(adapt=True)``, :func:`run_online`
-/ :func:`evaluate_unknown_load` with ``adapt=True``) puts two systems into the Diagram:
+The learned f2 is feed-forward for the *model*. ``adapt`` (``OnlineOptions(adapt=True)``,
+:func:`run_online` / :func:`evaluate_unknown_load` with ``adapt=True``) adds two systems:
 
 * :class:`~dmp_drake.systems.PlantIdentifier` -- least squares with a prior on the drive-side
   equation of motion integrated over 40 ms windows, linear in (m, k_j, c_j);
-* :class:`~dmp_drake.systems.RestOffsetCorrection` -- adds
-  alpha_z beta_z (G(theta*, m_hat) / k_hat - G(theta*, m_mix) / k_model) to the mixed f2.
+* :class:`~dmp_drake.systems.GoalChangeFeedforward` with ``replan_at_s = 0.75 T`` -- from then
+  on the gear follows the flat inverse of a quintic link path to the goal, computed with the
+  identified (m, k, c); the trained f2 and the mixing (from the load estimator, as without
+  adapt) drive the movement until then.
 
 This module measures what that costs in compliance: :func:`static_stiffness` pushes the
 settled arm with a small known drive-side torque and reads the stiffness back from the

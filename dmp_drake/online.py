@@ -138,8 +138,8 @@ def run_online(arm: ArmModel, weights, goal_m, load_kg: float, *, unknown_load: 
 
     ``plant``: the simulated arm (``arm.with_plant_scales(k, c)``; default ``arm``); the
     controller keeps ``arm`` and ``weights``. ``adapt`` (issue 13): identify m, k and c online
-    (``PlantIdentifier``) and correct f2's rest offset (``RestOffsetCorrection``); with
-    ``unknown_load`` m is estimated too (then only k / m and c / m are identifiable, see
+    (``PlantIdentifier``) and plan the last quarter of the movement with them
+    (``GoalChangeFeedforward``, ``replan_at_s`` = 0.75 T); with ``unknown_load`` m is estimated too (then only k / m and c / m are identifiable, see
     docs/adapt), without it the true load pins m. Adds ``adapt``,
     ``estimated_stiffness`` / ``estimated_damping`` (per joint, at T + hold) and
     ``plant_stiffness`` / ``plant_damping``.

@@ -1,4 +1,4 @@
-"""Self-calibration (issue 13): identification of m, k, c; the f2 rest-offset correction;
+"""Self-calibration (issue 13): identification of m, k, c; the re-plan with them;
 compliance kept. Every rollout is the real Drake plant (engine: Richardson pair 10 / 20 ms)."""
 
 import numpy as np
