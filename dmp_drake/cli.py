@@ -199,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--name", help="weights file stem (default: PROTOCOL_grid)")
     tr.add_argument("--resume", action="store_true",
                     help="continue from the checkpoint in --out (must exist and match)")
+    tr.add_argument("--checkpoint-every", type=_bounded_float(0.0, 3600.0), default=30.0,
+                    metavar="S", help="seconds between checkpoints within a stage (also at the "
+                                      "end of each stage and on Ctrl-C; 0: after every update)")
     tr.add_argument("--restart", action="store_true",
                     help="discard an unfinished checkpoint in --out and start over")
     tr.add_argument("--force", action="store_true",
@@ -505,7 +508,8 @@ def cmd_train(args) -> int:
     executor, workers, close = _executor(args)
     trainer = Trainer(proto, Path(args.out), arm=arm, name=args.name, seed=args.seed,
                       workers=workers, executor=executor, command=_command_line(),
-                      force=args.force, f1_start=f1_start)
+                      force=args.force, f1_start=f1_start,
+                      checkpoint_every_s=args.checkpoint_every)
     args._interrupt_hint = (f"the checkpoint {trainer.checkpoint_path} keeps every finished "
                             "update: rerun with --resume to continue")
     t0 = time.perf_counter()

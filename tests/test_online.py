@@ -262,7 +262,7 @@ def test_quintic_plan_meets_its_boundary_conditions():
     D = rng.uniform(0.3, 2.0, 6)
     coef = GoalChangeFeedforward.quintic(p0, v0, a0, p1, D)
     for s, want in ((np.zeros(6), (p0, v0, a0)), (D, (p1, 0.0, 0.0))):
-        for got, w in zip(GoalChangeFeedforward.evaluate(coef, s, p1), want):
+        for got, w in zip(GoalChangeFeedforward.evaluate(coef, s), want):
             np.testing.assert_allclose(got, w, atol=1e-9)
 
 

@@ -167,7 +167,8 @@ def test_sigkilled_training_leaves_no_worker_and_resumes_bit_identically(tmp_pat
     ref, out = tmp_path / "ref", tmp_path / "killed"
     p = cli(*TINY_TRAIN, "--workers", "2", "--out", str(ref))
     assert p.returncode == 0, p.stderr
-    run = start(*TINY_TRAIN, "--workers", "2", "--out", str(out))
+    # a checkpoint after every update, so one of the short f2 stage is sure to exist
+    run = start(*TINY_TRAIN, "--workers", "2", "--out", str(out), "--checkpoint-every", "0")
     ckpt = out / "fast-custom_grid.checkpoint.npz"
 
     def in_f2_phase():
@@ -188,7 +189,8 @@ def test_sigkilled_training_leaves_no_worker_and_resumes_bit_identically(tmp_pat
             run.kill()
     time.sleep(5)
     assert workers and not [w for w in workers if alive(w)], "workers outlived their parent"
-    resumed = cli(*TINY_TRAIN, "--workers", "2", "--out", str(out), "--resume")
+    resumed = cli(*TINY_TRAIN, "--workers", "2", "--out", str(out), "--resume",
+                  "--checkpoint-every", "0")
     assert resumed.returncode == 0, resumed.stderr
     a = np.load(ref / "fast-custom_grid.npz")
     b = np.load(out / "fast-custom_grid.npz")
