@@ -61,7 +61,7 @@ def static_stiffness(arm: ArmModel, weights, goal_m, load_kg: float, *,
     hold = float(settle_s) + float(probe_s)
     base = _options(weights, unknown_load=unknown_load, encoder_noise_rad=encoder_noise_rad,
                     extrapolate=False, adapt=adapt)
-    base = dataclasses.replace(base, identify_until_s=at if (adapt and freeze) else None,
+    base = dataclasses.replace(base, identify_until_s=at if freeze else float("inf"),
                                freeze_load_estimate_at_T=bool(freeze), goal_switch=False)
     batch = Batch(goal[None], [load], weights.f1, np.zeros((1,) + weights.f2.shape[1:]),
                   seeds=[seed * 1_000_000.0])

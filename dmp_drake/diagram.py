@@ -93,7 +93,9 @@ class OnlineOptions:
     adapt_k_rel_std: float = 0.02  # picks the scale of (m, k, c) the data leave open
     adapt_c_rel_std: float = 0.3
     adapt_load_std_kg: float = 1.0  # the m prior: weak (the data fix m / k)
-    identify_until_s: float | None = None  # None: identify for the whole rollout
+    # None: the movement's end T (a push in the hold is not learnt as a model change, which
+    # would stiffen the joint 2.4-2.7x); float("inf"): identify for the whole rollout
+    identify_until_s: float | None = None
     # a known external torque on every arm's drive side from probe_at_s (stiffness probes)
     probe_torque_nm: tuple | None = None
     probe_at_s: float = float("inf")
@@ -517,7 +519,8 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
                 k_rel_std=online.adapt_k_rel_std, c_rel_std=online.adapt_c_rel_std,
                 prior_variance_kg2=online.adapt_load_std_kg ** 2,
                 ignore_before_s=online.estimator_ignore_before_s,
-                identify_until_s=online.identify_until_s))
+                identify_until_s=duration_s if online.identify_until_s is None
+                else online.identify_until_s))
         drive_port = plant.get_state_output_port()
         if online.encoder_noise_rad > 0:
             if not arm_major:
