@@ -51,7 +51,7 @@ DEFAULT_GOAL_TIME_CONSTANT_S = 0.03
 DEFAULT_COMPENSATION_PERIOD_S = 0.005
 #: with adapt, GoalChangeFeedforward plans the rest of every movement from this fraction of T
 #: with the identified plant (0.5 T gave 0.40 / 0.17 mm at T / T + 1 s on the exact plant,
-#: 0.75 T 0.18 / 0.14 mm, on every 3rd of the 1,430 rollouts)
+#: 0.75 T 0.18 / 0.14 mm, on every 3rd of the 1,430 rollouts, identifying through the hold)
 ADAPT_REPLAN_FRACTION = 0.75
 
 

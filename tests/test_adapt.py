@@ -57,8 +57,8 @@ def test_hidden_load_identifies_the_ratios_k_over_m_and_c_over_m(arm, weights):
 
 def test_adapt_on_an_exact_plant_does_not_make_it_worse(arm, weights):
     """On the exact plant adapt re-plans the last quarter with the identified plant: over the
-    1,430 rollouts it lowers the largest error (0.335 -> 0.177 mm at T, 0.429 -> 0.142 mm at
-    T + 1 s) and worsens single rollouts by at most 0.14 mm (docs/adapt); 0.2 mm here. The
+    1,430 rollouts it lowers the largest error (0.335 -> 0.177 mm at T, 0.429 -> 0.201 mm at
+    T + 1 s) and worsens single rollouts by at most 0.15 mm (docs/adapt); 0.2 mm here. The
     brief's "changes by < 0.05 mm" is missed by design: the re-plan changes every rollout."""
     base = evaluate_unknown_load(arm, weights, GOALS, LOADS, workers=1)
     adapt = evaluate_unknown_load(arm, weights, GOALS, LOADS, workers=1, adapt=True)
@@ -73,7 +73,7 @@ def test_adapt_on_an_exact_plant_does_not_make_it_worse(arm, weights):
 def test_adapt_removes_spring_and_damper_errors(arm, weights, k, c):
     """Load hidden: > 5 mm at T + 1 s without adapt. With it GoalChangeFeedforward plans the
     last quarter of the movement with the identified plant: measured <= 0.21 mm at T and
-    <= 0.15 mm at T + 1 s over the 1,430 rollouts of every case (docs/adapt); 0.5 mm here."""
+    at T + 1 s over the 1,430 rollouts of every case (docs/adapt); 0.5 mm here."""
     r0 = run_online(arm, weights, [0.5, 0.05], 0.6, unknown_load=True,
                     plant=arm.with_plant_scales(k, c))
     r1 = run_online(arm, weights, [0.5, 0.05], 0.6, unknown_load=True, adapt=True,
