@@ -86,9 +86,8 @@ class OnlineOptions:
     goal_switch: bool = True  # False: goals are constant per rollout (a faster Diagram)
     # self-calibration (issue 13): a PlantIdentifier (m, k, c) beside the load estimator; at
     # 0.75 T GoalChangeFeedforward re-plans the rest of the movement with the identified plant
-    # (with estimate_load False the
-    # true load pins the identifier's m: k and c are then identifiable absolutely; hidden, only
-    # k / m and c / m are -- see docs/adapt)
+    # (with estimate_load False the true load pins the identifier's m: k and c are then
+    # identifiable absolutely; hidden, only k / m and c / m are -- see docs/adapt)
     adapt: bool = False
     adapt_k_rel_std: float = 0.02  # picks the scale of (m, k, c) the data leave open
     adapt_c_rel_std: float = 0.3
@@ -99,8 +98,8 @@ class OnlineOptions:
     # a known external torque on every arm's drive side from probe_at_s (stiffness probes)
     probe_torque_nm: tuple | None = None
     probe_at_s: float = float("inf")
-    # after a goal change, feed the series damper's lag forward (GoalChangeFeedforward); only
-    # in switching Diagrams (goal_switch), so constant-goal rollouts are untouched
+    # after a goal change (and with adapt, from 0.75 T) the gear follows GoalChangeFeedforward's
+    # plan; only in switching or adapt Diagrams, so constant-goal rollouts are untouched
     goal_change_feedforward: bool = True
 
     @classmethod
@@ -498,10 +497,10 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
                 tau[plant.GetJointByName(name, inst).velocity_start()] = t
         probe = builder.AddNamedSystem("torque_probe", StepTorque(tau, online.probe_at_s))
         builder.Connect(probe.get_output_port(0), plant.get_applied_generalized_force_input_port())
+    order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                       for nm in arm.joint_names] for inst in instances]).ravel()
+    arm_major = bool(np.array_equal(order, np.arange(order.size)))
     if online.estimate_load or online.adapt:
-        order = np.array([[plant.GetJointByName(nm, inst).position_start()
-                           for nm in arm.joint_names] for inst in instances]).ravel()
-        arm_major = bool(np.array_equal(order, np.arange(order.size)))
         estimator = identifier = None
         if online.estimate_load:  # the load for the mixing: as without adapt
             estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
@@ -510,7 +509,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
                 ignore_before_s=online.estimator_ignore_before_s,
                 until_s=duration_s if online.freeze_load_estimate_at_T else None,
                 drive_index=None if arm_major else order))
-        if online.adapt:  # (m, k, c) for the mismatch test and the re-plan (and the statics)
+        if online.adapt:  # (m, k, c) for the re-plan
             if not arm_major:
                 raise ValueError("the identifier needs the plant's joints in arm-major order")
             identifier = builder.AddNamedSystem("plant_identifier", PlantIdentifier(
@@ -548,12 +547,10 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
                 builder.Connect(identifier.damping_output, compensation.damping_input)
             parts["identifier"] = identifier
     if compensation is not None:
-        order = np.array([[plant.GetJointByName(nm, inst).position_start()
-                           for nm in arm.joint_names] for inst in instances]).ravel()
         if "encoder" in parts:
             builder.Connect(parts["encoder"].measured_output, compensation.drive_input)
         else:
-            if not np.array_equal(order, np.arange(order.size)):
+            if not arm_major:
                 compensation.drive_index = order
             builder.Connect(plant.get_state_output_port(), compensation.drive_input)
     return parts

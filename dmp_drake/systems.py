@@ -748,7 +748,6 @@ class LoadEstimator(LeafSystem):
         plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
         self._order = order  # plant index of arm-major dof
-        self._identity = bool(np.array_equal(order, np.arange(order.size)))
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
@@ -802,21 +801,8 @@ class LoadEstimator(LeafSystem):
 
     # -- model terms -------------------------------------------------------------------------
     def _terms(self, ctx, theta, theta_dot):
-        """(M blocks (B, n, n), c - tau_g (N)) in arm-major order at (theta, theta_dot)."""
-        plant = self._plant
-        if self._identity:
-            plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
-            M = plant.CalcMassMatrix(ctx)
-            r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
-        else:
-            q = np.empty(theta.size)
-            q[self._order] = theta
-            v = np.empty(theta.size)
-            v[self._order] = theta_dot
-            plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-            M = plant.CalcMassMatrix(ctx)[np.ix_(self._order, self._order)]
-            r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[self._order]
-        return M[self._blocks], r
+        """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
+        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
 
     def _probe_constant_part0(self):
         """The load-free part (M0, c0 - g0) if it does not depend on the state, else None."""
@@ -1062,15 +1048,8 @@ class PlantIdentifier(LeafSystem):
             self.n_arms, self.n_params)
 
     def _terms(self, ctx, theta, theta_dot):
-        plant, o = self._plant, self._order
-        q = np.empty(theta.size)
-        q[o] = theta
-        v = np.empty(theta.size)
-        v[o] = theta_dot
-        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-        M = plant.CalcMassMatrix(ctx)[np.ix_(o, o)]
-        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[o]
-        return M[self._blocks], r
+        """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
+        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
 
     def _model_terms(self, theta, theta_dot):
         M1, r1 = self._terms(self._ctx1, theta, theta_dot)
@@ -1304,14 +1283,8 @@ class GoalChangeFeedforward(LeafSystem):
         discrete_state.get_mutable_vector(0).SetFromVector(np.zeros(self._n_state))
 
     def _terms(self, ctx, theta, theta_dot):
-        """(M blocks (B, n, n), C - tau_g (N)) in arm-major order."""
-        plant, o = self._plant, self._order
-        q, v = np.empty(theta.size), np.empty(theta.size)
-        q[o], v[o] = theta, theta_dot
-        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-        M = plant.CalcMassMatrix(ctx)[np.ix_(o, o)]
-        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[o]
-        return M[self._blocks], r
+        """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
+        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
 
     def dynamics(self, theta, theta_dot, load_kg):
         """(M (B, n, n), C - tau_g (N)) of every arm with its load."""
@@ -1351,7 +1324,7 @@ class GoalChangeFeedforward(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(0).get_value()
-        started, active, t_s, duration, pending, checked, goal0, coef, q, gear0, gear_dot0 = \
+        started, active, t_s, duration, pending, checked, goal0, coef, q, _, gear_dot0 = \
             self._split(x)
         n, B = self.arm.n_joints, self.n_arms
         N = n * B
@@ -1440,6 +1413,22 @@ def _load_prior(arm, prior_kg, prior_variance_kg2):
     prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
     var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None else prior_variance_kg2
     return prior, var
+
+
+def _bank_terms(plant, order, blocks, ctx, theta, theta_dot):
+    """(M blocks (B, n, n), C - tau_g (N)) of a controller bank (``_controller_bank``) in
+    arm-major order (``order``: the plant index of each arm-major dof) at (theta, theta_dot)."""
+    if np.array_equal(order, np.arange(order.size)):
+        plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
+        M = plant.CalcMassMatrix(ctx)
+        r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
+    else:
+        q, v = np.empty(theta.size), np.empty(theta.size)
+        q[order], v[order] = theta, theta_dot
+        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
+        M = plant.CalcMassMatrix(ctx)[np.ix_(order, order)]
+        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[order]
+    return M[blocks], r
 
 
 def _controller_bank(arm, n_arms: int):
