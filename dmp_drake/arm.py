@@ -44,6 +44,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -372,12 +373,10 @@ def _display(path: str) -> str:
 
 
 # -- parsing -------------------------------------------------------------------------------------
-def parse_into(plant: MultibodyPlant, model_file: str, prefix: str = ""):
-    """Add one copy of ``model_file`` (path or package:// URL) to ``plant``; its instance."""
+def _parser_for(plant: MultibodyPlant, model_file: str, prefix: str) -> Parser:
+    """A Parser that knows ``package://dmp_drake`` and the package ``model_file`` lies in."""
     parser = make_parser(plant, prefix)
-    if model_file.startswith("package://"):
-        instances = parser.AddModelsFromUrl(model_file)
-    else:
+    if not model_file.startswith("package://"):
         folder = Path(model_file).parent
         for up in (folder, *folder.parents):
             if (up / "package.xml").exists():
@@ -386,10 +385,65 @@ def parse_into(plant: MultibodyPlant, model_file: str, prefix: str = ""):
                 except RuntimeError:
                     pass  # already known under its name
                 break
-        instances = parser.AddModels(model_file)
+    return parser
+
+
+def _one_instance(instances, model_file: str):
     if len(instances) != 1:
         raise ModelError(f"{model_file} must hold exactly one model, got {len(instances)}")
     return instances[0]
+
+
+def parse_into(plant: MultibodyPlant, model_file: str, prefix: str = ""):
+    """Add one copy of ``model_file`` (path or package:// URL) to ``plant``; its instance."""
+    parser = _parser_for(plant, model_file, prefix)
+    if model_file.startswith("package://"):
+        return _one_instance(parser.AddModelsFromUrl(model_file), model_file)
+    return _one_instance(parser.AddModels(model_file), model_file)
+
+
+# A reference inside a model file (a URI or file name): only package:// URLs resolve the same from
+# a string (Drake refuses file paths, relative or absolute, inside a string).
+_REFERENCE = re.compile(r"""<uri>\s*([^<\s]+)\s*</uri>|filename\s*=\s*["']([^"']+)["']""")
+
+
+def _self_contained_text(path: str) -> tuple[str, str] | None:
+    """(text, "sdf" | "urdf") of a model file that refers to nothing by a relative path, else
+    None: such a text parses from a string exactly as from its file."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in ("sdf", "urdf"):
+        return None
+    text = Path(path).read_text()
+    for match in _REFERENCE.finditer(text):
+        ref = match.group(1) or match.group(2)
+        if not ref.startswith("package://"):
+            return None
+    return text, suffix
+
+
+def parse_copies_into(plant: MultibodyPlant, model_file: str, prefixes) -> list:
+    """Add one copy of ``model_file`` per name prefix to ``plant``; their model instances.
+
+    The first copy is parsed from the file. SDFormat re-reads its own specification on every
+    *file* parse (~0.1 s here, 5 s for a 50-arm bank) but not for a string, so the other copies
+    are parsed from the file's text when it is self-contained (no relative references), which
+    gives the same model (tests/test_models.py); otherwise each copy is parsed from the file.
+    """
+    prefixes = list(prefixes)
+    if not prefixes:
+        return []
+    first = parse_into(plant, model_file, prefixes[0])
+    if len(prefixes) == 1:
+        return [first]
+    path = model_file
+    if model_file.startswith("package://"):
+        path = _parser_for(plant, model_file, "").package_map().ResolveUrl(model_file)
+    contained = _self_contained_text(path)
+    if contained is None:
+        return [first] + [parse_into(plant, model_file, p) for p in prefixes[1:]]
+    text, file_type = contained
+    return [first] + [_one_instance(_parser_for(plant, model_file, p).AddModelsFromString(
+        text, file_type), model_file) for p in prefixes[1:]]
 
 
 def _series_springs(plant: MultibodyPlant, instance, model_file) -> dict[str, RevoluteSpring]:

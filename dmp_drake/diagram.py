@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.multibody.tree import ForceElementIndex, RevoluteSpring
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain
 
-from .arm import ArmModel, parse_into
+from .arm import ArmModel, parse_copies_into
 from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
@@ -573,8 +573,8 @@ def add_compliant_arms(plant, arm: ArmModel, n_arms: int = 1, *,
     if n_arms < 1:
         raise ValueError(f"n_arms must be >= 1, got {n_arms}")
     plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
-    instances = [parse_into(plant, arm.model_file, f"arm{i}" if n_arms > 1 else "")
-                 for i in range(n_arms)]
+    instances = parse_copies_into(plant, arm.model_file,
+                                  [f"arm{i}" if n_arms > 1 else "" for i in range(n_arms)])
     for inst in instances:
         for name, c in zip(arm.joint_names, arm.damping):
             joint = plant.GetJointByName(name, inst)

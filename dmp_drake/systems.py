@@ -1436,10 +1436,10 @@ def _controller_bank(arm, n_arms: int):
     plant), the plant index of each arm-major joint, and two contexts with every load at 1 kg
     and at 0 kg (the regressor is the difference)."""
     from pydrake.multibody.plant import MultibodyPlant
-    from .arm import parse_into
+    from .arm import parse_copies_into
     plant = MultibodyPlant(0.0)
-    instances = [parse_into(plant, arm.model_file, f"arm{i}" if n_arms > 1 else "")
-                 for i in range(n_arms)]
+    instances = parse_copies_into(plant, arm.model_file,
+                                  [f"arm{i}" if n_arms > 1 else "" for i in range(n_arms)])
     plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
     plant.Finalize()
     order = np.array([[plant.GetJointByName(nm, inst).position_start()

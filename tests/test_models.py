@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pydrake.multibody.tree import ForceElementIndex
+
 from dmp_drake.arm import ModelError, load_model, models_dir
 from dmp_drake.diagram import build_diagram
 from dmp_drake.mixing import PAPER_GRID, NodeGrid
@@ -221,3 +223,86 @@ def test_a_stiffer_or_softer_plant_rests_where_its_own_spring_balance_says():
         assert 1e3 * np.linalg.norm(ee - goal) > 5  # the mismatch costs millimetres
     with pytest.raises(ModelError, match=r"\[0.5, 2\]"):
         arm.with_plant_scales(0.1)
+
+
+def _bank_plant(arm, n, from_text: bool):
+    from pydrake.multibody.plant import MultibodyPlant
+    from dmp_drake.arm import parse_copies_into, parse_into
+    plant = MultibodyPlant(0.0)
+    names = [f"arm{i}" for i in range(n)]
+    inst = parse_copies_into(plant, arm.model_file, names) if from_text else \
+        [parse_into(plant, arm.model_file, p) for p in names]
+    plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+    plant.Finalize()
+    return plant, inst
+
+
+@pytest.mark.parametrize("name", ["planar2", "planar2_heavy", "articulated3"])
+def test_bank_copies_parsed_from_the_files_text_are_the_files_model(name):
+    """A bank's copies 2..n come from the model's text (fast); they are the same model: the
+    same bodies, masses, joints, springs, dampers, limits, and the same M, bias and gravity at a
+    random state of the whole bank (to 1e-14)."""
+    arm = load_model(name)
+    (a, ia), (b, ib) = _bank_plant(arm, 3, True), _bank_plant(arm, 3, False)
+    assert (a.num_bodies(), a.num_joints(), a.num_positions(), a.num_actuators(),
+            a.num_force_elements()) == (b.num_bodies(), b.num_joints(), b.num_positions(),
+                                        b.num_actuators(), b.num_force_elements())
+    for x, y in zip(ia, ib):
+        assert a.GetModelInstanceName(x) == b.GetModelInstanceName(y)
+        for nm in arm.joint_names:
+            jx, jy = a.GetJointByName(nm, x), b.GetJointByName(nm, y)
+            assert jx.position_start() == jy.position_start()
+            assert jx.default_damping() == jy.default_damping()
+            np.testing.assert_array_equal(jx.position_lower_limits(), jy.position_lower_limits())
+    ca, cb = a.CreateDefaultContext(), b.CreateDefaultContext()
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, a.num_multibody_states())
+    a.SetPositionsAndVelocities(ca, x), b.SetPositionsAndVelocities(cb, x)
+    np.testing.assert_allclose(a.CalcMassMatrix(ca), b.CalcMassMatrix(cb), atol=1e-14)
+    np.testing.assert_allclose(a.CalcBiasTerm(ca), b.CalcBiasTerm(cb), atol=1e-14)
+    np.testing.assert_allclose(a.CalcGravityGeneralizedForces(ca),
+                               b.CalcGravityGeneralizedForces(cb), atol=1e-14)
+    for i in range(a.num_force_elements()):
+        fa, fb = a.get_force_element(ForceElementIndex(i)), b.get_force_element(ForceElementIndex(i))
+        assert type(fa) is type(fb)
+        if hasattr(fa, "default_stiffness"):
+            assert fa.default_stiffness() == fb.default_stiffness()
+
+
+def test_a_model_with_a_relative_reference_is_parsed_from_its_file_every_time(tmp_path,
+                                                                              monkeypatch):
+    """A mesh by a file path resolves against the file's folder, which a string does not have:
+    such a model takes the file path for every copy (and the bank still parses); a package://
+    URI takes the text path."""
+    from pydrake.geometry import SceneGraph
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+    from dmp_drake.arm import _self_contained_text, parse_copies_into
+    path = _write_arm(tmp_path)
+    assert _self_contained_text(str(path)) is not None
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "seg.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    text = path.read_text().replace(
+        "<geometry><cylinder><radius>0.012</radius><length>0.265</length></cylinder></geometry>",
+        "<geometry><mesh><uri>meshes/seg.obj</uri></mesh></geometry>", 1)
+    assert "meshes/seg.obj" in text
+    rel = tmp_path / "rel.sdf"
+    rel.write_text(text)
+    assert _self_contained_text(str(rel)) is None
+    assert _self_contained_text(str(rel).replace(".sdf", ".xml")) is None  # MJCF: always files
+    absolute = tmp_path / "abs.sdf"  # Drake refuses file paths inside a string
+    absolute.write_text(text.replace("meshes/seg.obj", str(tmp_path / "meshes" / "seg.obj")))
+    assert _self_contained_text(str(absolute)) is None
+    (tmp_path / "package.xml").write_text(
+        '<?xml version="1.0"?><package format="2"><name>mine</name></package>')
+    pkg = tmp_path / "pkg.sdf"
+    pkg.write_text(text.replace("meshes/seg.obj", "package://mine/meshes/seg.obj"))
+    assert _self_contained_text(str(pkg)) is not None
+    monkeypatch.chdir(tmp_path.parent)  # a relative path would now resolve elsewhere
+    for model in (rel, absolute, pkg):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        inst = parse_copies_into(plant, str(model), ["a", "b", "c"])
+        plant.Finalize()
+        assert len(inst) == 3 and plant.num_positions() == 6
+        assert scene_graph.model_inspector().num_geometries() >= 3
