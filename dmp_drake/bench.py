@@ -53,22 +53,37 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
     naive_final, naive_s = run_naive(naive_batch, config, arm)
     # the engine: the naive candidates, then enough more for a steady rate
     big = candidates(weights, n_engine, seed)
-    with ParallelEngine(workers=workers, executor=executor, arm=arm, config=config,
-                        hold_s=0.0) as engine:
+    # the engine and, on the same candidates and workers, the engine with the DMP systems in
+    # the loop (open_loop=False: CanonicalSystem -> DmpSystem -> Mixer instead of the
+    # GearTable), each timed twice, interleaved, best of the two
+    kw = dict(arm=arm, config=config, hold_s=0.0)
+    with ParallelEngine(workers=workers, executor=executor, **kw) as engine, \
+            ParallelEngine(workers=workers, executor=executor, open_loop=False, **kw) as loop:
         same = engine.run(naive_batch)
-        engine.run(big.take(slice(0, engine.bank_size * engine.workers)))  # warm the workers
-        t0 = time.perf_counter()
-        out = engine.run(big)
-        engine_s = time.perf_counter() - t0
+        for e in (engine, loop):  # warm the workers (and build their banks)
+            e.run(big.take(slice(0, e.bank_size * e.workers)))
+        engine_s = loop_s = np.inf
+        for _ in range(2):
+            t0 = time.perf_counter()
+            out = engine.run(big)
+            engine_s = min(engine_s, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            in_loop = loop.run(big)
+            loop_s = min(loop_s, time.perf_counter() - t0)
         workers_used = engine.workers
         bank = engine.bank_size
         step = engine.local.time_step
     diff = np.linalg.norm(same.final_position_m - naive_final, axis=1)
     naive_rate = n_naive / naive_s
     engine_rate = n_engine / engine_s
+    loop_rate = n_engine / loop_s
     return dict(
         naive_rollouts_per_s=naive_rate, engine_rollouts_per_s=engine_rate,
         ratio=engine_rate / naive_rate, max_abs_difference_m=float(diff.max()),
+        engine_dmp_in_loop_rollouts_per_s=loop_rate,
+        open_loop_speedup=engine_rate / loop_rate,
+        open_loop_max_difference_m=float(np.max(np.abs(out.final_position_m -
+                                                        in_loop.final_position_m))),
         agree_within_m=AGREEMENT_M, agree=bool(diff.max() <= AGREEMENT_M),
         workers=workers_used, bank_size=bank, engine_time_step_s=step,
         rollout_duration_s=config.duration_s, naive_rollouts=n_naive,

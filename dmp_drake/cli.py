@@ -619,13 +619,17 @@ def cmd_bench(args) -> int:
                  r["naive_rollouts_per_s"]),
                 ("engine", f"banks of {r['bank_size']}, discrete "
                            f"{1e3 * r['engine_time_step_s']:g} ms, {r['workers']} workers",
-                 r["engine_rollouts_per_s"])]
+                 r["engine_rollouts_per_s"]),
+                ("", "the same with the DMP systems in the loop (no GearTable)",
+                 r["engine_dmp_in_loop_rollouts_per_s"])]
         width = max(len(d) for _, d, _ in rows)
         for name, desc, rate in rows:
             print(f"{name:<6} ({desc}):{' ' * (width - len(desc))} {rate:9.2f} rollouts/s")
         print(f"ratio {r['ratio']:.0f}x; terminal end effector engine vs naive: max "
               f"{1e3 * r['max_abs_difference_m']:.4f} mm (must be <= 0.25 mm: "
               f"{'ok' if r['agree'] else 'FAILED'})")
+        print(f"GearTable engine / DMP systems in the loop: {r['open_loop_speedup']:.2f}x, "
+              f"terminal positions differ by {r['open_loop_max_difference_m']:.1g} m")
     return 0 if r["agree"] else 1
 
 

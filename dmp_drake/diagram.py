@@ -30,7 +30,7 @@ from .arm import ArmModel, parse_copies_into
 from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
-                      LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
+                      GearTable, LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
                       GoalChangeFeedforward, StepTorque)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
@@ -196,6 +196,7 @@ class RolloutDiagram:
     compensation: GoalChangeFeedforward | None = None  # switching online Diagrams
     load_estimator: LoadEstimator | None = None  # the load for the mixing (hidden load)
     plant_arm: ArmModel | None = None  # the simulated arm when it is not ``arm`` (the model)
+    gear_table: GearTable | None = None  # open-loop Diagrams: plays the DMP (no DMP systems)
     _order: np.ndarray = field(default=None, repr=False)  # plant q index of (arm, joint)
     _loads: list = field(default=None, repr=False)  # the load body of each arm
 
@@ -240,13 +241,23 @@ class RolloutDiagram:
         root = sim.get_mutable_context()
         root.SetTime(0.0)
         start = np.tile(self.arm.start_rad, n)
-        dmp_ctx = self.dmp.GetMyMutableContextFromRoot(root)
-        self.dmp.set_goal(dmp_ctx, np.asarray(goals_rad, dtype=float).reshape(dofs))
-        self.dmp.set_start(dmp_ctx, start)
-        self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(dofs, -1))
-        mix_ctx = self.mixer.GetMyMutableContextFromRoot(root)
-        self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(1, dofs, -1))
-        self.mixer.set_coefficients(mix_ctx, [1.0])
+        if self.gear_table is not None:
+            n_steps = int(np.ceil(duration_s / self.time_step - 1e-9))
+            self.gear_table.set_table(self.gear_table.GetMyMutableContextFromRoot(root),
+                                      GearTable.compute(
+                self.config, time_step=self.time_step, n_steps=n_steps, start=start,
+                goal=np.asarray(goals_rad, dtype=float).reshape(dofs),
+                f1_weights=np.asarray(f1_weights, dtype=float).reshape(dofs, -1),
+                f2_weights=np.asarray(f2_weights, dtype=float).reshape(dofs, -1)))
+        else:
+            dmp_ctx = self.dmp.GetMyMutableContextFromRoot(root)
+            self.dmp.set_goal(dmp_ctx, np.asarray(goals_rad, dtype=float).reshape(dofs))
+            self.dmp.set_start(dmp_ctx, start)
+            self.dmp.set_weights(dmp_ctx, np.asarray(f1_weights, dtype=float).reshape(dofs, -1))
+            mix_ctx = self.mixer.GetMyMutableContextFromRoot(root)
+            self.mixer.set_node_weights(mix_ctx, np.asarray(f2_weights, dtype=float).reshape(
+                1, dofs, -1))
+            self.mixer.set_coefficients(mix_ctx, [1.0])
         self._reset_plant(root, np.broadcast_to(np.asarray(loads_kg, dtype=float), (n,)), start)
         for logger in (self.gear_logger, self.drive_logger):
             logger.FindMutableLog(root).Clear()
@@ -360,7 +371,8 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
                   log_period_s: float | None = None,
                   enforce_joint_limits: bool = False,
                   online: OnlineOptions | None = None,
-                  plant_arm: ArmModel | None = None) -> RolloutDiagram:
+                  plant_arm: ArmModel | None = None,
+                  open_loop_gear: bool = False) -> RolloutDiagram:
     """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` copies of ``arm``.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
@@ -385,7 +397,14 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     in (``arm.with_plant_scales(...)``: other springs / dampers); the plant and its gear-side
     gains are ``plant_arm``'s, everything the controller computes (IK, estimator, identifier,
     corrections) uses ``arm``. None: the plant is ``arm``.
+
+    ``open_loop_gear`` (discrete, not online; what the rollout engine builds): the gear command
+    comes from a :class:`~dmp_drake.systems.GearTable` that plays the discrete DMP evaluated
+    ahead, bit for bit what CanonicalSystem -> DmpSystem -> Mixer would produce (the DMP is
+    open loop here); ``canonical``, ``dmp`` and ``mixer`` are then None.
     """
+    if open_loop_gear and (time_step is None or online is not None):
+        raise ValueError("open_loop_gear needs a discrete Diagram without online signals")
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(plant_config(time_step), builder)
     simulated = arm if plant_arm is None else plant_arm
@@ -399,9 +418,15 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     f1_c, f1_h = config.f1_basis()
     f2_c, f2_h = config.f2_basis()
     start = np.tile(arm.start_rad, n_arms)
-    canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
-        tau=config.tau, alpha_x=config.alpha_x, time_step=time_step))
-    if online is None:
+    gear_table = canonical = dmp = mixer = None
+    if open_loop_gear:
+        gear_table = builder.AddNamedSystem("gear_table", GearTable(ndof=n, time_step=time_step))
+    else:
+        canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
+            tau=config.tau, alpha_x=config.alpha_x, time_step=time_step))
+    if open_loop_gear:
+        pass  # the GearTable is the DMP
+    elif online is None:
         dmp = builder.AddNamedSystem("dmp", DmpSystem(
             start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z,
             beta_z=config.beta_z, centers=f1_c, widths=f1_h, time_step=time_step))
@@ -419,10 +444,13 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
         mixer = builder.AddNamedSystem("mixer", Mixer(
             node_weights=np.tile(nodes, (1, n_arms, 1)), centers=f2_c, widths=f2_h,
             coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms), groups=n_arms))
-    builder.Connect(canonical.phase_output, dmp.phase_input)
-    builder.Connect(canonical.phase_output, mixer.phase_input)
-    builder.Connect(mixer.f2_output, dmp.f2_input)
-    gear_port = dmp.desired_state_output
+    if open_loop_gear:
+        gear_port = gear_table.gear_state_output
+    else:
+        builder.Connect(canonical.phase_output, dmp.phase_input)
+        builder.Connect(canonical.phase_output, mixer.phase_input)
+        builder.Connect(mixer.f2_output, dmp.f2_input)
+        gear_port = dmp.desired_state_output
     compensation = None
     if online is not None and online.goal_change_feedforward and (
             online.goal_switch or online.adapt):
@@ -465,7 +493,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     return RolloutDiagram(diagram=diagram, plant=plant, canonical=canonical, dmp=dmp, mixer=mixer,
                           instances=instances, gear_logger=gear_logger, drive_logger=drive_logger,
                           n_arms=n_arms, time_step=time_step, config=config, arm=arm,
-                          online=online, plant_arm=plant_arm, **parts)
+                          online=online, plant_arm=plant_arm, gear_table=gear_table, **parts)
 
 
 def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
@@ -556,10 +584,16 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     return parts
 
 
+#: SAP's "lagged" approximation: it differs from "sap" only in how contact constraints are
+#: built, and the arms have no contact, so the steps agree (tests/test_engine.py) and it runs
+#: ~15 % faster here (benchmarks/bench.py's plant comparison)
+DISCRETE_APPROXIMATION = "lagged"
+
+
 def plant_config(time_step: float | None) -> MultibodyPlantConfig:
     """The plant settings dmp_drake uses: continuous (None) or discrete SAP at ``time_step``."""
     return MultibodyPlantConfig(time_step=0.0 if time_step is None else time_step,
-                                discrete_contact_approximation="sap",
+                                discrete_contact_approximation=DISCRETE_APPROXIMATION,
                                 # outputs follow the state (no sampled copy): 25 % faster here
                                 use_sampled_output_ports=False)
 

@@ -864,6 +864,12 @@ class LoadEstimator(LeafSystem):
         return T if self.hold_step_s is None else T - 0.5 * self.hold_step_s * (f1 - f0)
 
     def _update(self, context, discrete_state):
+        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract):
+        # an update that changes nothing returns at once, one that changes a little writes it
+        # in place
+        t = context.get_time()
+        if t > self.until_s + 1e-9:
+            return  # frozen: no sample after until_s can add data, and the estimate is final
         x = context.get_discrete_state(0).get_value()
         count = int(round(x[0]))
         N = self.arm.n_joints * self.n_arms
@@ -873,17 +879,16 @@ class LoadEstimator(LeafSystem):
             gear = self.gear_input.Eval(context)
             drive = self.drive_input.Eval(context)
             theta = drive[:N] if self.drive_index is None else drive[self.drive_index]
-            state = x.copy()
+            state = discrete_state.get_mutable_vector(0).get_mutable_value()
             state[0] = count + 1
             state[i_impulse:i_impulse + N] += self.hold_step_s * (
                 self._k * (gear[:N] - theta) + self._c * gear[N:])
-            discrete_state.get_mutable_vector(0).SetFromVector(state)
             return
         _, A, b, impulse, *old = self._split(x)
         delta, theta, theta_dot, gear_v = self._sample(context)
         new_terms = self._model_terms(theta, theta_dot)
         A, b = A.copy(), b.copy()
-        if count > 0 and self.ignore_before_s + 1e-9 < context.get_time() <= self.until_s + 1e-9:
+        if count > 0 and self.ignore_before_s + 1e-9 < t:
             d0, th0, v0, gear_v0, p00, p10, r00, r10, M00, M10 = old
             p01, p11, r01, r11, M01, M11 = new_terms
             B = self.n_arms
@@ -1390,6 +1395,77 @@ class GoalChangeFeedforward(LeafSystem):
         N = on.size
         output.SetFromVector(np.concatenate([np.where(on, gear, ys[:N]),
                                              np.where(on, gear_dot, ys[N:])]))
+
+
+class GearTable(LeafSystem):
+    """The open-loop gear command of a discrete DMP, played from a table: output ``gear_state``.
+
+    Without online signals the DMP is open loop -- the gear side follows y(t) whatever the arm
+    does -- so CanonicalSystem -> DmpSystem (+ a one-node Mixer) produce, step by step, a
+    sequence that :meth:`compute` evaluates ahead with the same discrete equations, in the same
+    order of floating-point operations (tests/test_engine.py holds the two equal bit for bit).
+    The rollout engine plays it from here: one cheap callback per plant step instead of the
+    three systems' callbacks, 1.4x the rollouts/s (benchmarks/bench.py). The table, rows
+    [y_k, dy/dt_k] for t_k = k h, is an abstract parameter in the Context (set per rollout with
+    :meth:`set_table`); between steps the row of the step that holds is output (zero-order
+    hold, as the discrete DMP), past the last row the last one.
+    """
+
+    def __init__(self, *, ndof: int, time_step: float):
+        super().__init__()
+        self.ndof, self.time_step = int(ndof), float(time_step)
+        self.table_parameter = self.DeclareAbstractParameter(
+            AbstractValue.Make(np.zeros((1, 2 * self.ndof))))
+        self.gear_state_output = self.DeclareVectorOutputPort(
+            "gear_state", 2 * self.ndof, self._calc,
+            prerequisites_of_calc={self.time_ticket(), self.all_parameters_ticket()})
+
+    def set_table(self, context, table) -> None:
+        table = np.ascontiguousarray(table, dtype=float)
+        if table.ndim != 2 or table.shape[1] != 2 * self.ndof or not len(table):
+            raise ValueError(f"a gear table has rows of {2 * self.ndof} numbers, got shape "
+                             f"{table.shape}")
+        context.get_mutable_abstract_parameter(self.table_parameter).set_value(table)
+
+    def _calc(self, context, output):
+        table = context.get_abstract_parameter(self.table_parameter).get_value()
+        k = min(int(context.get_time() / self.time_step + 0.5), len(table) - 1)
+        output.SetFromVector(table[k])
+
+    @staticmethod
+    def compute(config, *, time_step: float, n_steps: int, start, goal, f1_weights,
+                f2_weights) -> np.ndarray:
+        """Rows [y_k, dy/dt_k], k = 0 .. n_steps, of the discrete DMP of ``config`` (eq. 5,
+        ``DmpSystem`` / ``CanonicalSystem`` / one-node ``Mixer`` at ``time_step``) from
+        ``start`` at rest to ``goal`` with f1 (ndof, N) and the (mixed) f2 (ndof, M)."""
+        h = float(time_step)
+        tau, a_x = config.tau, config.alpha_x
+        f1_c, f1_h = config.f1_basis()
+        f2_c, f2_h = config.f2_basis()
+        start = np.asarray(start, dtype=float).ravel()
+        goal = np.asarray(goal, dtype=float).ravel()
+        n = start.size
+        w1 = np.asarray(f1_weights, dtype=float).reshape(n, -1)
+        # the Mixer's sum_k b_k W_k with its single node, b = [1]
+        w2 = np.tensordot(np.ones(1), np.asarray(f2_weights, dtype=float).reshape(1, n, -1),
+                          axes=1)
+        scaled = w1 * (goal - start)[:, None]
+        drive = config.alpha_z * config.beta_z * goal
+        step = eq.DiscreteDmpStep.make(h=h, tau=tau, alpha_z=config.alpha_z,
+                                       beta_z=config.beta_z)
+        x = np.exp(-a_x * 0.5 * h / tau)  # the phase at each step's midpoint
+        decay = np.exp(-a_x * h / tau)
+        y, z = start.copy(), np.zeros(n)
+        out = np.empty((n_steps + 1, 2 * n))
+        for k in range(n_steps + 1):
+            out[k, :n], out[k, n:] = y, z / tau
+            if k == n_steps:
+                break
+            forcing = scaled @ eq.f1_features(x, f1_c, f1_h)
+            forcing = forcing + w2 @ eq.f2_features(x, f2_c, f2_h)
+            y, z = step(y, z, drive + forcing)
+            x = x * decay
+        return out
 
 
 class StepTorque(LeafSystem):

@@ -95,6 +95,10 @@ def test_bench_json_reports_both_ways_and_their_agreement():
         assert key in r
     assert r["max_abs_difference_m"] <= 0.25e-3 and r["workers"] == 1
     assert r["ratio"] == pytest.approx(r["engine_rollouts_per_s"] / r["naive_rollouts_per_s"])
+    # the GearTable engine against the DMP systems in the loop: the same rollouts, bit for bit
+    assert r["open_loop_max_difference_m"] == 0.0
+    assert r["open_loop_speedup"] == pytest.approx(
+        r["engine_rollouts_per_s"] / r["engine_dmp_in_loop_rollouts_per_s"])
 
 
 def test_train_with_cmaes_and_an_f1_from_a_demonstration(tmp_path):

@@ -85,3 +85,50 @@ def test_any_executor_works(engine, arm):
     with ThreadPoolExecutor(2) as pool, ParallelEngine(executor=pool, arm=ARM, hold_s=1.0) as pe:
         out = pe.run(big)
     np.testing.assert_array_equal(out.final_position_m, engine.run(big).final_position_m)
+
+
+def test_open_loop_gear_table_is_the_dmp_systems_bit_for_bit(arm):
+    """The engine plays the DMP from a GearTable (no DMP systems in the loop): every logged
+    gear and drive sample equals the CanonicalSystem -> DmpSystem -> Mixer Diagram's, at both
+    steps of the Richardson pair, with random f1 and the goals' f2."""
+    b = batch(arm, f1_scale=1.0)
+    goals = np.array([ARM.inverse_kinematics(g) for g in b.goals_m])
+    for h in (0.01, 0.02):
+        logs = []
+        for open_loop in (True, False):
+            rd = build_diagram(ARM, len(b), config=CFG, time_step=h, open_loop_gear=open_loop)
+            assert (rd.dmp is None) == open_loop and (rd.gear_table is None) != open_loop
+            logs.append(rd.run(goals_rad=goals, loads_kg=b.loads_kg, f1_weights=b.f1,
+                               f2_weights=b.f2, duration_s=3.0))
+        table, systems = logs
+        assert table.t.size == systems.t.size == int(round(3.0 / h)) + 1
+        for name in ("gear", "gear_velocity", "drive", "drive_velocity"):
+            np.testing.assert_array_equal(getattr(table, name), getattr(systems, name))
+        assert np.ptp(table.drive) > 0.5  # the arms really moved
+    ol, loop = RolloutEngine(arm=ARM), RolloutEngine(arm=ARM, open_loop=False)
+    np.testing.assert_array_equal(ol.run(b).final_position_m, loop.run(b).final_position_m)
+
+
+def test_a_gear_table_of_the_wrong_shape_is_refused():
+    from dmp_drake.systems import GearTable
+    table = GearTable(ndof=4, time_step=0.01)
+    with pytest.raises(ValueError, match="rows of 8"):
+        table.set_table(table.CreateDefaultContext(), np.zeros((10, 6)))
+    with pytest.raises(ValueError, match="open_loop_gear"):
+        build_diagram(ARM, 1, time_step=None, open_loop_gear=True)
+
+
+def test_lagged_and_sap_approximations_step_the_contact_free_arms_identically(arm, monkeypatch):
+    """The engine's plant uses SAP's "lagged" approximation (faster here); without contact it
+    must step exactly as "sap"."""
+    import dmp_drake.diagram as diagram
+    b = batch(arm, f1_scale=1.0)
+    goals = np.array([ARM.inverse_kinematics(g) for g in b.goals_m])
+    drives = []
+    for approx in ("lagged", "sap"):
+        monkeypatch.setattr(diagram, "DISCRETE_APPROXIMATION", approx)
+        rd = build_diagram(ARM, len(b), config=CFG, time_step=0.01, open_loop_gear=True)
+        assert approx in str(rd.plant.get_discrete_contact_approximation()).lower()
+        drives.append(rd.run(goals_rad=goals, loads_kg=b.loads_kg, f1_weights=b.f1,
+                             f2_weights=b.f2, duration_s=2.0).drive)
+    np.testing.assert_array_equal(drives[0], drives[1])
