@@ -434,11 +434,15 @@ class Mixer(LeafSystem):
 
 # -- online: goal and load as signals (issue 9) ---------------------------------------------------
 def _memo_by_value(memo: list, key: np.ndarray, compute):
-    """``compute()`` unless ``key`` equals the last key (inputs change rarely: skip the work)."""
-    if memo[0] is not None and np.array_equal(memo[0], key):
+    """``compute()`` unless ``key`` equals the last key (inputs change rarely: skip the work).
+    Keys compare by their bytes (float64 arrays: equal bytes, equal values; a NaN key is never
+    computed twice in a row either), a fraction of ``np.array_equal``'s cost per step."""
+    key = b"".join(np.ascontiguousarray(k, dtype=float).tobytes() for k in key) \
+        if isinstance(key, tuple) else np.ascontiguousarray(key, dtype=float).tobytes()
+    if memo[0] is not None and memo[0] == key:
         return memo[1]
     value = compute()
-    memo[0], memo[1] = np.array(key, copy=True), value
+    memo[0], memo[1] = key, value
     return value
 
 
@@ -617,7 +621,7 @@ class MixingCoefficients(LeafSystem):
                 raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
             return np.einsum("al,alk->ak", self.load_hats(load), self._goal_part(goal)).ravel()
         # goal and load change rarely (a switch; the estimator's period): skip equal inputs
-        output.SetFromVector(_memo_by_value(self._memo, np.concatenate([goal, load]), compute))
+        output.SetFromVector(_memo_by_value(self._memo, (goal, load), compute))
 
 
 class EncoderNoise(LeafSystem):

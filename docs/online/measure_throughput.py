@@ -1,19 +1,55 @@
 """Engine throughput of issue 9 on the 1,430 evaluation rollouts, 2 workers, three interleaved
-rounds (best of three): numpy pre-mixing (today), in-Diagram mixing, the load estimator.
+rounds (best of three), workers started and banks built before the clock runs:
+
+* ``today``: numpy pre-mixing with the DMP systems in the loop (CanonicalSystem -> DmpSystem ->
+  Mixer), the engine as it was when issue 9 was filed (``RolloutEngine(open_loop=False)``);
+* ``gear_table``: the engine now (the same rollouts, the DMP played from a GearTable);
+* ``mixing``: f2 mixed inside the Diagram from the known load;
+* ``estimator``: the load hidden, estimated from the springs (LoadEstimator).
 
     .venv/bin/python docs/online/measure_throughput.py > docs/online/throughput.json
 """
-import time, json, numpy as np
+import json
+import time
+
+import numpy as np
+
 from dmp_drake.arm import load_model
-from dmp_drake.evaluation import EVAL_LOADS_KG, evaluate, evaluation_grid
-from dmp_drake.online import evaluate_unknown_load
+from dmp_drake.engine import Batch, ParallelEngine
+from dmp_drake.evaluation import EVAL_LOADS_KG, evaluation_grid, mixture_batch
+from dmp_drake.online import _options, _seeds
 from dmp_drake.weights import load_weights
-arm = load_model("planar2"); w = load_weights(None, arm)
+
+arm = load_model("planar2")
+w = load_weights(None, arm)
 grid = evaluation_grid(w, 0.010, EVAL_LOADS_KG)
-t = {"today": [], "mixing": [], "estimator": []}
+n = len(grid)
+online = Batch(grid.goals_m, grid.loads_kg, w.f1, np.zeros((n,) + w.f2.shape[1:]),
+               seeds=_seeds(0, n))
+kw = dict(workers=2, arm=arm, config=w.config, hold_s=1.0)
+runs = {
+    "today": (ParallelEngine(open_loop=False, **kw), mixture_batch(w, grid.goals_m, grid.loads_kg)),
+    "gear_table": (ParallelEngine(**kw), mixture_batch(w, grid.goals_m, grid.loads_kg)),
+    "mixing": (ParallelEngine(online=_options(w, unknown_load=False, encoder_noise_rad=0.0,
+                                              extrapolate=False), **kw), online),
+    "estimator": (ParallelEngine(online=_options(w, unknown_load=True, encoder_noise_rad=0.0,
+                                                 extrapolate=False), **kw), online),
+}
+for engine, batch in runs.values():  # start the workers, build their banks
+    engine.run(batch.take(slice(0, 200)))
+t = {k: [] for k in runs}
 for _ in range(3):
-    a = time.perf_counter(); evaluate(w, grid, arm, workers=2); t["today"].append(time.perf_counter() - a)
-    a = time.perf_counter(); evaluate_unknown_load(arm, w, grid.goals_m, grid.loads_kg, unknown_load=False, workers=2); t["mixing"].append(time.perf_counter() - a)
-    a = time.perf_counter(); evaluate_unknown_load(arm, w, grid.goals_m, grid.loads_kg, workers=2); t["estimator"].append(time.perf_counter() - a)
+    for k, (engine, batch) in runs.items():
+        a = time.perf_counter()
+        engine.run(batch)
+        t[k].append(time.perf_counter() - a)
+for engine, _ in runs.values():
+    engine.close()
 best = {k: min(v) for k, v in t.items()}
-print(json.dumps(dict(seconds=t, best=best, mixing_ratio=best["mixing"]/best["today"], estimator_ratio=best["estimator"]/best["today"])))
+print(json.dumps(dict(
+    rollouts=n, workers=2, seconds=t, best=best,
+    rollouts_per_s={k: n / v for k, v in best.items()},
+    mixing_ratio=best["mixing"] / best["today"],
+    estimator_ratio=best["estimator"] / best["today"],
+    gear_table_speedup=best["today"] / best["gear_table"],
+    estimator_ratio_to_gear_table=best["estimator"] / best["gear_table"])))
