@@ -408,8 +408,9 @@ _REFERENCE = re.compile(r"""<uri>\s*([^<\s]+)\s*</uri>|filename\s*=\s*["']([^"']
 
 
 def _self_contained_text(path: str) -> tuple[str, str] | None:
-    """(text, "sdf" | "urdf") of a model file that refers to nothing by a relative path, else
-    None: such a text parses from a string exactly as from its file."""
+    """(text, "sdf" | "urdf") of an SDFormat or URDF file whose only references (URIs, file
+    names) are package:// URLs, else None: such a text parses from a string exactly as from
+    its file."""
     suffix = Path(path).suffix.lower().lstrip(".")
     if suffix not in ("sdf", "urdf"):
         return None
@@ -425,8 +426,8 @@ def parse_copies_into(plant: MultibodyPlant, model_file: str, prefixes) -> list:
     """Add one copy of ``model_file`` per name prefix to ``plant``; their model instances.
 
     The first copy is parsed from the file. SDFormat re-reads its own specification on every
-    *file* parse (~0.1 s here, 5 s for a 50-arm bank) but not for a string, so the other copies
-    are parsed from the file's text when it is self-contained (no relative references), which
+    *file* parse but not for a string (``benchmarks/engine_parts.py`` times both), so the other
+    copies are parsed from the file's text when it refers to nothing but package:// URLs, which
     gives the same model (tests/test_models.py); otherwise each copy is parsed from the file.
     """
     prefixes = list(prefixes)

@@ -244,8 +244,8 @@ class RolloutDiagram:
         if self.gear_table is not None:
             n_steps = int(np.ceil(duration_s / self.time_step - 1e-9))
             self.gear_table.set_table(self.gear_table.GetMyMutableContextFromRoot(root),
-                                      GearTable.compute(
-                self.config, time_step=self.time_step, n_steps=n_steps, start=start,
+                                      self.gear_table.compute(
+                n_steps=n_steps, start=start,
                 goal=np.asarray(goals_rad, dtype=float).reshape(dofs),
                 f1_weights=np.asarray(f1_weights, dtype=float).reshape(dofs, -1),
                 f2_weights=np.asarray(f2_weights, dtype=float).reshape(dofs, -1)))
@@ -420,7 +420,8 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     start = np.tile(arm.start_rad, n_arms)
     gear_table = canonical = dmp = mixer = None
     if open_loop_gear:
-        gear_table = builder.AddNamedSystem("gear_table", GearTable(ndof=n, time_step=time_step))
+        gear_table = builder.AddNamedSystem("gear_table", GearTable(
+            ndof=n, time_step=time_step, config=config))
     else:
         canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
             tau=config.tau, alpha_x=config.alpha_x, time_step=time_step))
@@ -584,10 +585,9 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     return parts
 
 
-#: SAP's "lagged" approximation: it differs from "sap" only in how contact constraints are
-#: built, and the arms have no contact, so the steps agree (tests/test_engine.py) and it runs
-#: ~15 % faster here (benchmarks/bench.py's plant comparison)
-DISCRETE_APPROXIMATION = "lagged"
+#: SAP's contact approximation. The arms have no contact, so "sap" and "lagged" step them
+#: identically (tests/test_engine.py) and equally fast (benchmarks/engine_parts.py: 0.99x)
+DISCRETE_APPROXIMATION = "sap"
 
 
 def plant_config(time_step: float | None) -> MultibodyPlantConfig:

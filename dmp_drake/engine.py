@@ -4,17 +4,16 @@ Speed comes from these, measured in ``benchmarks/bench.py``:
 
 * a *bank*: ``bank_size`` independent arms in one MultibodyPlant, driven by one
   n bank_size-DOF DMP, so each Python callback and each plant step serves many rollouts
-  (bank Diagrams build in ~0.3 s: copies 2..n of a model are parsed from its text);
+  (copies 2..n of a model are parsed from its text, which builds a bank many times faster);
 * one Diagram, Context and Simulator built per process and reused (weights, goals and loads
   are Context parameters; only time and state are reset);
-* a discrete plant (SAP, joint damping implicit; its "lagged" approximation, identical without
-  contact and ~15 % faster) with discrete DMP updates of the same period, and worker processes
-  for the cores (:class:`ParallelEngine`);
+* a discrete plant (SAP, joint damping implicit) with discrete DMP updates of the same period,
+  and worker processes for the cores (:class:`ParallelEngine`);
 * the open-loop DMP played from a table: without online signals the gear command does not
   depend on the arm, so the bank's CanonicalSystem -> DmpSystem -> Mixer are replaced by a
   :class:`~dmp_drake.systems.GearTable` holding the same discrete DMP evaluated ahead, bit for
-  bit (tests/test_engine.py); the plant step is then nearly all that runs per step (1.3x the
-  rollouts/s; ``open_loop=False`` keeps the DMP systems in the loop, as ``bench`` shows);
+  bit (tests/test_engine.py); the plant step is then nearly all that runs per step
+  (``open_loop=False`` keeps the DMP systems in the loop; ``bench`` times both);
 * Richardson extrapolation: SAP's scheme is first order in the step h, so every bank runs at
   h = 10 ms *and* at 2h = 20 ms and the engine reports 2 x(h) - x(2h) on the 20 ms samples.
   That cancels the leading error term: with the shipped weights the terminal end effector is
@@ -143,8 +142,8 @@ class RolloutEngine:
         ``plant``: the simulated arm when it differs from the controller's model ``arm``
         (``arm.with_plant_scales(...)``); IK, errors and every controller part use ``arm``.
         ``open_loop`` (without ``online``): the bank plays the discrete DMP from a
-        :class:`~dmp_drake.systems.GearTable` (bit for bit the DMP systems' command, 1.4x the
-        rollouts/s); False keeps CanonicalSystem -> DmpSystem -> Mixer in the loop."""
+        :class:`~dmp_drake.systems.GearTable` (bit for bit the DMP systems' command, faster:
+        ``bench`` times both); False keeps CanonicalSystem -> DmpSystem -> Mixer in the loop."""
         if not isinstance(arm, ArmModel):
             raise TypeError(f"arm must be an ArmModel (dmp_drake.arm.load_model), got {arm!r}")
         if not 0 <= hold_s <= 3600:

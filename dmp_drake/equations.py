@@ -42,6 +42,12 @@ def phase(t_s, tau: float, alpha_x: float):
     return np.exp(-alpha_x * np.asarray(t_s, dtype=float) / tau)
 
 
+def discrete_phase_constants(h: float, tau: float, alpha_x: float) -> tuple[float, float]:
+    """(x_0, r) of the discrete phase held at each step's midpoint: x_k = x_(k-1) r with
+    x_0 = x(h / 2) and r = exp(-alpha_x h / tau) (CanonicalSystem in discrete mode)."""
+    return float(np.exp(-alpha_x * 0.5 * h / tau)), float(np.exp(-alpha_x * h / tau))
+
+
 def basis(x, centers: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """Gaussian activations psi_i(x) = exp(-h_i (x - c_i)^2), eq. (4)/(7); shape x.shape + (n,)."""
     x = np.asarray(x, dtype=float)[..., None]

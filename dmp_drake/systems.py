@@ -14,6 +14,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from . import equations as eq
+from .config import DmpConfig
 
 
 class _FeatureMemo:
@@ -95,7 +96,7 @@ class CanonicalSystem(LeafSystem):
             state.get_mutable_continuous_state().get_mutable_vector().SetAtIndex(0, 1.0)
         else:
             tau, alpha_x = context.get_numeric_parameter(0).get_value()
-            x_mid = np.exp(-alpha_x * 0.5 * self.time_step / tau)
+            x_mid = eq.discrete_phase_constants(self.time_step, tau, alpha_x)[0]
             state.get_mutable_discrete_state(0).SetAtIndex(0, x_mid)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
@@ -106,7 +107,8 @@ class CanonicalSystem(LeafSystem):
     def _discrete_update(self, context, discrete_state):
         tau, alpha_x = context.get_numeric_parameter(0).get_value()
         x = context.get_discrete_state(0).GetAtIndex(0)
-        discrete_state.get_mutable_vector(0).SetAtIndex(0, x * np.exp(-alpha_x * self.time_step / tau))
+        decay = eq.discrete_phase_constants(self.time_step, tau, alpha_x)[1]
+        discrete_state.get_mutable_vector(0).SetAtIndex(0, x * decay)
 
     def _calc_phase(self, context, output):
         output.SetAtIndex(0, self._state(context).GetAtIndex(0))
@@ -1409,15 +1411,23 @@ class GearTable(LeafSystem):
     sequence that :meth:`compute` evaluates ahead with the same discrete equations, in the same
     order of floating-point operations (tests/test_engine.py holds the two equal bit for bit).
     The rollout engine plays it from here: one cheap callback per plant step instead of the
-    three systems' callbacks, 1.4x the rollouts/s (benchmarks/bench.py). The table, rows
+    three systems' callbacks (``dmp-drake bench`` reports the gain). The table, rows
     [y_k, dy/dt_k] for t_k = k h, is an abstract parameter in the Context (set per rollout with
     :meth:`set_table`); between steps the row of the step that holds is output (zero-order
-    hold, as the discrete DMP), past the last row the last one.
+    hold, as the discrete DMP), past the last row the last one. The phase and basis features
+    of every step are the same in every rollout: computed once per GearTable.
     """
 
-    def __init__(self, *, ndof: int, time_step: float):
+    def __init__(self, *, ndof: int, time_step: float, config: DmpConfig = DmpConfig()):
         super().__init__()
-        self.ndof, self.time_step = int(ndof), float(time_step)
+        self.ndof, self.time_step, self.config = int(ndof), float(time_step), config
+        self._step = eq.DiscreteDmpStep.make(h=self.time_step, tau=config.tau,
+                                             alpha_z=config.alpha_z, beta_z=config.beta_z)
+        # the phase of the next step whose features are not computed yet
+        self._x_next, self._decay = eq.discrete_phase_constants(self.time_step, config.tau,
+                                                                config.alpha_x)
+        self._bases = (config.f1_basis(), config.f2_basis())
+        self._features: list = []  # (f1 features, f2 features) of step k, grown on demand
         self.table_parameter = self.DeclareAbstractParameter(
             AbstractValue.Make(np.zeros((1, 2 * self.ndof))))
         self.gear_state_output = self.DeclareVectorOutputPort(
@@ -1436,16 +1446,19 @@ class GearTable(LeafSystem):
         k = min(int(context.get_time() / self.time_step + 0.5), len(table) - 1)
         output.SetFromVector(table[k])
 
-    @staticmethod
-    def compute(config, *, time_step: float, n_steps: int, start, goal, f1_weights,
-                f2_weights) -> np.ndarray:
-        """Rows [y_k, dy/dt_k], k = 0 .. n_steps, of the discrete DMP of ``config`` (eq. 5,
-        ``DmpSystem`` / ``CanonicalSystem`` / one-node ``Mixer`` at ``time_step``) from
-        ``start`` at rest to ``goal`` with f1 (ndof, N) and the (mixed) f2 (ndof, M)."""
-        h = float(time_step)
-        tau, a_x = config.tau, config.alpha_x
-        f1_c, f1_h = config.f1_basis()
-        f2_c, f2_h = config.f2_basis()
+    def _step_features(self, n_steps: int) -> list:
+        """(f1, f2) basis features at the phase of steps 0 .. n_steps - 1."""
+        (f1_c, f1_h), (f2_c, f2_h) = self._bases
+        while len(self._features) < n_steps:
+            x = self._x_next
+            self._features.append((eq.f1_features(x, f1_c, f1_h), eq.f2_features(x, f2_c, f2_h)))
+            self._x_next = x * self._decay
+        return self._features
+
+    def compute(self, *, n_steps: int, start, goal, f1_weights, f2_weights) -> np.ndarray:
+        """Rows [y_k, dy/dt_k], k = 0 .. n_steps, of the discrete DMP (eq. 5, ``DmpSystem`` /
+        ``CanonicalSystem`` / one-node ``Mixer`` at this step) from ``start`` at rest to
+        ``goal`` with f1 (ndof, N) and the (mixed) f2 (ndof, M)."""
         start = np.asarray(start, dtype=float).ravel()
         goal = np.asarray(goal, dtype=float).ravel()
         n = start.size
@@ -1454,21 +1467,15 @@ class GearTable(LeafSystem):
         w2 = np.tensordot(np.ones(1), np.asarray(f2_weights, dtype=float).reshape(1, n, -1),
                           axes=1)
         scaled = w1 * (goal - start)[:, None]
-        drive = config.alpha_z * config.beta_z * goal
-        step = eq.DiscreteDmpStep.make(h=h, tau=tau, alpha_z=config.alpha_z,
-                                       beta_z=config.beta_z)
-        x = np.exp(-a_x * 0.5 * h / tau)  # the phase at each step's midpoint
-        decay = np.exp(-a_x * h / tau)
+        drive = self.config.alpha_z * self.config.beta_z * goal
         y, z = start.copy(), np.zeros(n)
         out = np.empty((n_steps + 1, 2 * n))
-        for k in range(n_steps + 1):
-            out[k, :n], out[k, n:] = y, z / tau
-            if k == n_steps:
-                break
-            forcing = scaled @ eq.f1_features(x, f1_c, f1_h)
-            forcing = forcing + w2 @ eq.f2_features(x, f2_c, f2_h)
-            y, z = step(y, z, drive + forcing)
-            x = x * decay
+        out[0, :n], out[0, n:] = y, z / self.config.tau
+        for k, (g1, g2) in enumerate(self._step_features(n_steps)[:n_steps], start=1):
+            forcing = scaled @ g1
+            forcing = forcing + w2 @ g2
+            y, z = self._step(y, z, drive + forcing)
+            out[k, :n], out[k, n:] = y, z / self.config.tau
         return out
 
 

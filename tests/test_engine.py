@@ -119,8 +119,8 @@ def test_a_gear_table_of_the_wrong_shape_is_refused():
 
 
 def test_lagged_and_sap_approximations_step_the_contact_free_arms_identically(arm, monkeypatch):
-    """The engine's plant uses SAP's "lagged" approximation (faster here); without contact it
-    must step exactly as "sap"."""
+    """Without contact SAP's "lagged" approximation steps the arms exactly as "sap" (so
+    ``diagram.DISCRETE_APPROXIMATION`` is free to be either)."""
     import dmp_drake.diagram as diagram
     b = batch(arm, f1_scale=1.0)
     goals = np.array([ARM.inverse_kinematics(g) for g in b.goals_m])

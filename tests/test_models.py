@@ -274,7 +274,6 @@ def test_a_model_with_a_relative_reference_is_parsed_from_its_file_every_time(tm
     """A mesh by a file path resolves against the file's folder, which a string does not have:
     such a model takes the file path for every copy (and the bank still parses); a package://
     URI takes the text path."""
-    from pydrake.geometry import SceneGraph
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
     from pydrake.systems.framework import DiagramBuilder
     from dmp_drake.arm import _self_contained_text, parse_copies_into
