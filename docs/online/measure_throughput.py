@@ -8,6 +8,7 @@ rounds (best of three), workers started and banks built before the clock runs:
 * ``estimator``: the load hidden, estimated from the springs (LoadEstimator).
 
     .venv/bin/python docs/online/measure_throughput.py > docs/online/throughput.json
+    (run twice; the second run's output is docs/online/throughput_repeat.json)
 """
 import json
 import time
