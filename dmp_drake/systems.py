@@ -234,14 +234,17 @@ class DmpSystem(LeafSystem):
             goal = self.goal_input.Eval(context)
         else:
             return derived
-        memo_goal, memo = self._goal_memo
-        if memo is not None and memo[4] is derived and np.array_equal(memo_goal, goal):
+        # the goal changes rarely (a switch; the filter settles to it exactly): compare the
+        # bytes, a fraction of np.array_equal's cost per step
+        key = goal.tobytes()
+        memo_key, memo = self._goal_memo
+        if memo is not None and memo[4] is derived and memo_key == key:
             return memo
         p = context.get_numeric_parameter
         w = p(self.weights_parameter).get_value().reshape(self.ndof, self.n_basis)
         scaled = w * (goal - p(self.start_parameter).get_value())[:, None]
         memo = (scaled, derived[1], derived[2], self.alpha_z * self.beta_z * goal, derived)
-        self._goal_memo = [np.array(goal, copy=True), memo]
+        self._goal_memo = [key, memo]
         return memo
 
     def _goal_target(self, context) -> np.ndarray:
@@ -255,9 +258,12 @@ class DmpSystem(LeafSystem):
             return context.get_continuous_state_vector().CopyToVector()
         return context.get_discrete_state(0).get_value()
 
-    def _forcing(self, context) -> np.ndarray:
-        """f1 + f2 at the current phase (eq. 5); f1 = (w . g(x)) (g - y0), eq. (3)."""
-        scaled, centers, widths = self._goal_now(context)[:3]
+    def _forcing(self, context, goal_now=None) -> np.ndarray:
+        """f1 + f2 at the current phase (eq. 5); f1 = (w . g(x)) (g - y0), eq. (3).
+        ``goal_now``: :meth:`_goal_now` when the caller has it already."""
+        if goal_now is None:
+            goal_now = self._goal_now(context)
+        scaled, centers, widths = goal_now[:3]
         forcing = scaled @ self._f1_features(self.phase_input.Eval(context)[0], centers, widths)
         if self.f2_input.HasValue(context):
             forcing = forcing + self.f2_input.Eval(context)
@@ -292,7 +298,8 @@ class DmpSystem(LeafSystem):
         s = context.get_discrete_state(0).get_value()
         n = self.ndof
         y, z = s[:n], s[n:2 * n]
-        u = self._goal_now(context)[3] + self._forcing(context)
+        goal_now = self._goal_now(context)
+        u = goal_now[3] + self._forcing(context, goal_now)
         y1, z1 = self._step(y, z, u)
         if self.goal_time_constant_s is None:
             discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate([y1, z1]))
@@ -359,7 +366,7 @@ class Mixer(LeafSystem):
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_mixed),
             prerequisites_of_calc={self.all_parameters_ticket()})
         self._nodes = self.DeclareCacheEntry(
-            "node weights (K ndof, M) and a memo of each node's f2 by phase",
+            "node weights (groups, K, ndof / groups x M) and a memo of the weights mixed by b",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_nodes),
             prerequisites_of_calc={self.all_parameters_ticket()})
         self.f2_output = self.DeclareVectorOutputPort(
@@ -405,10 +412,13 @@ class Mixer(LeafSystem):
 
     def _calc_nodes(self, context, value) -> None:
         p = context.get_numeric_parameter
-        value.set_value((p(self.weights_parameter).get_value().reshape(
-            self.n_nodes * self.ndof, self.n_basis).copy(),
-            p(self.centers_parameter).get_value().copy(),
-            p(self.widths_parameter).get_value().copy(), {}))
+        r = self.ndof // self.groups
+        # (G, K, r M): each group's nodes side by side, for one batched product per change of b
+        w = p(self.weights_parameter).get_value().reshape(self.n_nodes, self.groups,
+                                                          r * self.n_basis)
+        value.set_value((np.ascontiguousarray(w.transpose(1, 0, 2)),
+                         p(self.centers_parameter).get_value().copy(),
+                         p(self.widths_parameter).get_value().copy(), [None, None]))
 
     def _calc_f2(self, context, output):
         x = self.phase_input.Eval(context)[0]
@@ -416,22 +426,16 @@ class Mixer(LeafSystem):
             w, centers, widths = self._mixed.Eval(context)
             output.SetFromVector(w @ self._f2_features(x, centers, widths))
             return
-        # b changes while the arm moves: mix the nodes' f2 values, not their weights
-        # (sum_k b_k (W_k g(x)) = (sum_k b_k W_k) g(x)); each node's f2 at a phase is memoised.
+        # b may change while the arm moves (a goal switch, a load estimate): the weights are
+        # mixed, sum_k b_k W_k per group, whenever b changes, then evaluated at the phase
         w, centers, widths, memo = self._nodes.Eval(context)
-        per_node = memo.get(x)
-        if per_node is None:
-            if len(memo) > 8192:
-                memo.clear()
-            r = self.ndof // self.groups
-            per_node = memo[x] = (w @ self._f2_features(x, centers, widths)).reshape(
-                self.n_nodes, self.groups, r)
         if self.coefficients_input.HasValue(context):
             b = self.coefficients_input.Eval(context)
         else:
             b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
-        f2 = np.einsum("gk,kgr->gr", b.reshape(self.groups, self.n_nodes), per_node)
-        output.SetFromVector(f2.ravel())
+        mixed = _memo_by_value(memo, b, lambda: np.matmul(
+            b.reshape(self.groups, 1, self.n_nodes), w).reshape(self.ndof, self.n_basis))
+        output.SetFromVector(mixed @ self._f2_features(x, centers, widths))
 
 
 # -- online: goal and load as signals (issue 9) ---------------------------------------------------
