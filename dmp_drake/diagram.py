@@ -30,8 +30,8 @@ from .arm import ArmModel, parse_copies_into
 from .config import DmpConfig
 from .mixing import NodeGrid
 from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSchedule,
-                      GearTable, LoadEstimator, Mixer, MixingCoefficients, PlantIdentifier,
-                      GoalChangeFeedforward, StepTorque)
+                      GearTable, LoadEstimator, Mixer, MixingCoefficients, OnlineDmp,
+                      PlantIdentifier, GoalChangeFeedforward, StepTorque)
 
 #: Step of the discrete plant and the DMP used by the rollout engine (which pairs it with a run
 #: at twice the step, see engine.py). Chosen by the accuracy study in tests/test_engine.py and
@@ -372,7 +372,8 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
                   enforce_joint_limits: bool = False,
                   online: OnlineOptions | None = None,
                   plant_arm: ArmModel | None = None,
-                  open_loop_gear: bool = False) -> RolloutDiagram:
+                  open_loop_gear: bool = False,
+                  fuse_online_dmp: bool = False) -> RolloutDiagram:
     """Build CanonicalSystem -> DmpSystem (+ Mixer) -> ``n_arms`` copies of ``arm``.
 
     ``time_step=None`` gives a continuous plant and continuous DMP states (reference runs);
@@ -402,9 +403,16 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     comes from a :class:`~dmp_drake.systems.GearTable` that plays the discrete DMP evaluated
     ahead, bit for bit what CanonicalSystem -> DmpSystem -> Mixer would produce (the DMP is
     open loop here); ``canonical``, ``dmp`` and ``mixer`` are then None.
+
+    ``fuse_online_dmp`` (discrete, online; what the rollout engine builds): CanonicalSystem ->
+    DmpSystem -> Mixer are one :class:`~dmp_drake.systems.OnlineDmp` (``dmp``), bit for bit the
+    three systems' command with one Python update per step; ``canonical`` and ``mixer`` are
+    then None.
     """
     if open_loop_gear and (time_step is None or online is not None):
         raise ValueError("open_loop_gear needs a discrete Diagram without online signals")
+    if fuse_online_dmp and (time_step is None or online is None):
+        raise ValueError("fuse_online_dmp needs a discrete Diagram with online signals")
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(plant_config(time_step), builder)
     simulated = arm if plant_arm is None else plant_arm
@@ -422,7 +430,7 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
     if open_loop_gear:
         gear_table = builder.AddNamedSystem("gear_table", GearTable(
             ndof=n, time_step=time_step, config=config))
-    else:
+    elif not fuse_online_dmp:
         canonical = builder.AddNamedSystem("canonical", CanonicalSystem(
             tau=config.tau, alpha_x=config.alpha_x, time_step=time_step))
     if open_loop_gear:
@@ -434,19 +442,28 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
         mixer = builder.AddNamedSystem("mixer", Mixer(node_weights=np.zeros((1, n, f2_c.size)),
                                                       centers=f2_c, widths=f2_h))
     else:
-        dmp = builder.AddNamedSystem("dmp", DmpSystem(
-            start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z,
-            beta_z=config.beta_z, centers=f1_c, widths=f1_h, time_step=time_step,
-            goal_time_constant_s=online.goal_time_constant_s))
         nodes = online.node_weights  # (K, n_joints, M): every arm of the bank gets all nodes
         if nodes.shape[1:] != (arm.n_joints, f2_c.size) or nodes.shape[0] != online.grid.n_nodes:
             raise ValueError(f"online node weights must be ({online.grid.n_nodes}, "
                              f"{arm.n_joints}, {f2_c.size}), got {nodes.shape}")
-        mixer = builder.AddNamedSystem("mixer", Mixer(
-            node_weights=np.tile(nodes, (1, n_arms, 1)), centers=f2_c, widths=f2_h,
-            coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms), groups=n_arms))
+        dmp_args = dict(start=start, goal=start, tau=config.tau, alpha_z=config.alpha_z,
+                        beta_z=config.beta_z, centers=f1_c, widths=f1_h, time_step=time_step,
+                        goal_time_constant_s=online.goal_time_constant_s)
+        mix_args = dict(node_weights=np.tile(nodes, (1, n_arms, 1)),
+                        coefficients=np.tile(np.eye(online.grid.n_nodes)[0], n_arms),
+                        groups=n_arms)
+        if fuse_online_dmp:
+            dmp = builder.AddNamedSystem("dmp", OnlineDmp(
+                **dmp_args, **mix_args, alpha_x=config.alpha_x, f2_centers=f2_c,
+                f2_widths=f2_h))
+        else:
+            dmp = builder.AddNamedSystem("dmp", DmpSystem(**dmp_args))
+            mixer = builder.AddNamedSystem("mixer", Mixer(**mix_args, centers=f2_c,
+                                                          widths=f2_h))
     if open_loop_gear:
         gear_port = gear_table.gear_state_output
+    elif fuse_online_dmp:
+        gear_port = dmp.desired_state_output
     else:
         builder.Connect(canonical.phase_output, dmp.phase_input)
         builder.Connect(canonical.phase_output, mixer.phase_input)
@@ -514,7 +531,8 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
     builder.Connect(schedule.goal_output, goal_ik.goal_input)
     builder.Connect(goal_ik.goal_output, dmp.goal_input)
     builder.Connect(schedule.goal_output, coefficients.goal_input)
-    builder.Connect(coefficients.coefficients_output, mixer.coefficients_input)
+    builder.Connect(coefficients.coefficients_output,
+                    (dmp if mixer is None else mixer).coefficients_input)
     parts = dict(goal_schedule=schedule, goal_ik=goal_ik, coefficients=coefficients)
     if compensation is not None:
         builder.Connect(goal_ik.goal_output, compensation.goal_input)

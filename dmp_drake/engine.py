@@ -136,14 +136,17 @@ class RolloutEngine:
                  config: DmpConfig = DmpConfig(), time_step: float = DEFAULT_TIME_STEP_S,
                  hold_s: float = 1.0, richardson: bool = True,
                  online: OnlineOptions | None = None, plant: ArmModel | None = None,
-                 open_loop: bool = True):
+                 open_loop: bool = True, fuse_online: bool = True):
         """``online``: mix f2 inside the Diagram per arm (and estimate the load, switch goals)
         -- see :class:`~dmp_drake.diagram.OnlineOptions`; Batches then need no f2.
         ``plant``: the simulated arm when it differs from the controller's model ``arm``
         (``arm.with_plant_scales(...)``); IK, errors and every controller part use ``arm``.
         ``open_loop`` (without ``online``): the bank plays the discrete DMP from a
         :class:`~dmp_drake.systems.GearTable` (bit for bit the DMP systems' command, faster:
-        ``bench`` times both); False keeps CanonicalSystem -> DmpSystem -> Mixer in the loop."""
+        ``bench`` times both); False keeps CanonicalSystem -> DmpSystem -> Mixer in the loop.
+        ``fuse_online`` (with ``online``): those three are one
+        :class:`~dmp_drake.systems.OnlineDmp` (bit for bit their command, faster); False keeps
+        them apart."""
         if not isinstance(arm, ArmModel):
             raise TypeError(f"arm must be an ArmModel (dmp_drake.arm.load_model), got {arm!r}")
         if not 0 <= hold_s <= 3600:
@@ -161,6 +164,7 @@ class RolloutEngine:
             raise TypeError(f"plant must be an ArmModel, got {plant!r}")
         self.plant = None if plant is None or plant == arm else plant
         self.open_loop = bool(open_loop) and online is None
+        self.fuse_online = bool(fuse_online) and online is not None
         self._banks: dict[tuple, RolloutDiagram] = {}
 
     @property
@@ -181,7 +185,8 @@ class RolloutEngine:
                 self.online, goal_switch=switching)
             self._banks[key] = build_diagram(self.arm, n, config=self.config, time_step=h,
                                              online=online, plant_arm=self.plant,
-                                             open_loop_gear=self.open_loop)
+                                             open_loop_gear=self.open_loop,
+                                             fuse_online_dmp=self.fuse_online)
         return self._banks[key]
 
     def bank_for(self, n: int) -> int:

@@ -142,6 +142,8 @@ class DmpSystem(LeafSystem):
     A bank of K 2-DOF DMPs is one 2K-DOF DmpSystem: rows 2i, 2i+1 belong to DMP i.
     """
 
+    _PHASE_AND_F2_PORTS = True  # False: the phase and f2 come from inside (OnlineDmp)
+
     def __init__(self, *, start, goal, tau: float, alpha_z: float, beta_z: float,
                  centers, widths, weights=None, time_step: float | None = None,
                  goal_time_constant_s: float | None = None):
@@ -173,8 +175,9 @@ class DmpSystem(LeafSystem):
         self.centers_parameter = self.DeclareNumericParameter(BasicVector(centers))
         self.widths_parameter = self.DeclareNumericParameter(BasicVector(widths))
 
-        self.phase_input = self.DeclareVectorInputPort("phase", 1)
-        self.f2_input = self.DeclareVectorInputPort("f2", n)
+        if self._PHASE_AND_F2_PORTS:
+            self.phase_input = self.DeclareVectorInputPort("phase", 1)
+            self.f2_input = self.DeclareVectorInputPort("f2", n)
         self.goal_input = self.DeclareVectorInputPort("goal", n)
         # Everything derived from the parameters alone, recomputed only when they change.
         self._derived = self.DeclareCacheEntry(
@@ -264,10 +267,19 @@ class DmpSystem(LeafSystem):
         if goal_now is None:
             goal_now = self._goal_now(context)
         scaled, centers, widths = goal_now[:3]
-        forcing = scaled @ self._f1_features(self.phase_input.Eval(context)[0], centers, widths)
-        if self.f2_input.HasValue(context):
-            forcing = forcing + self.f2_input.Eval(context)
+        x = self._phase(context)
+        forcing = scaled @ self._f1_features(x, centers, widths)
+        f2 = self._f2(context, x)
+        if f2 is not None:
+            forcing = forcing + f2
         return forcing
+
+    def _phase(self, context) -> float:
+        return self.phase_input.Eval(context)[0]
+
+    def _f2(self, context, x: float):
+        """f2 at phase ``x``: the ``f2`` port, None when it is unconnected."""
+        return self.f2_input.Eval(context) if self.f2_input.HasValue(context) else None
 
     def _reset(self, context, state):
         start = context.get_numeric_parameter(self.start_parameter).get_value()
@@ -412,11 +424,8 @@ class Mixer(LeafSystem):
 
     def _calc_nodes(self, context, value) -> None:
         p = context.get_numeric_parameter
-        r = self.ndof // self.groups
-        # (G, K, r M): each group's nodes side by side, for one batched product per change of b
-        w = p(self.weights_parameter).get_value().reshape(self.n_nodes, self.groups,
-                                                          r * self.n_basis)
-        value.set_value((np.ascontiguousarray(w.transpose(1, 0, 2)),
+        value.set_value((_nodes_by_group(p(self.weights_parameter).get_value(), self.n_nodes,
+                                         self.groups, self.ndof, self.n_basis),
                          p(self.centers_parameter).get_value().copy(),
                          p(self.widths_parameter).get_value().copy(), [None, None]))
 
@@ -433,9 +442,102 @@ class Mixer(LeafSystem):
             b = self.coefficients_input.Eval(context)
         else:
             b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
-        mixed = _memo_by_value(memo, b, lambda: np.matmul(
-            b.reshape(self.groups, 1, self.n_nodes), w).reshape(self.ndof, self.n_basis))
+        mixed = _mix_by_value(memo, b, w, self.ndof, self.n_basis)
         output.SetFromVector(mixed @ self._f2_features(x, centers, widths))
+
+
+def _nodes_by_group(node_weights, n_nodes: int, groups: int, ndof: int,
+                    n_basis: int) -> np.ndarray:
+    """(G, K, ndof / G x M): each group's K nodes side by side (one product per change of b)."""
+    w = np.asarray(node_weights, dtype=float).reshape(n_nodes, groups,
+                                                      ndof // groups * n_basis)
+    return np.ascontiguousarray(w.transpose(1, 0, 2))
+
+
+def _mix_by_value(memo: list, b: np.ndarray, nodes: np.ndarray, ndof: int,
+                  n_basis: int) -> np.ndarray:
+    """sum_k b_k W_k per group, (ndof, M), from ``_nodes_by_group`` nodes; recomputed only
+    when b differs from the last b (``memo``)."""
+    groups, n_nodes = nodes.shape[:2]
+    return _memo_by_value(memo, b, lambda: np.matmul(
+        b.reshape(groups, 1, n_nodes), nodes).reshape(ndof, n_basis))
+
+
+class OnlineDmp(DmpSystem):
+    """CanonicalSystem -> DmpSystem -> Mixer (coefficients port) as one discrete system.
+
+    What the online rollout engine builds: the same discrete DMP as the three systems wired
+    together, bit for bit (``tests/test_online.py``), with one Python update per step instead
+    of the three systems' five callbacks. The phase is a second discrete state group holding
+    CanonicalSystem's x (reset to x(h / 2), then x <- x r, ``eq.discrete_phase_constants``);
+    f2 is the Mixer's sum_k b_k W_k g(x) per group (arm), the weights mixed again only when b
+    changes; everything else -- goal port, goal filter, f1's (g - y0) scaling, parameters,
+    ``desired_state`` -- is :class:`DmpSystem`'s.
+
+    Ports: ``goal`` (ndof, joint space; the ``goal`` parameter when unconnected) and
+    ``coefficients`` (groups x K; the ``coefficients`` parameter when unconnected); output
+    ``desired_state``. ``node_weights`` (K, ndof, M) and the f2 basis are fixed at construction
+    (an online Diagram's grid); discrete mode only.
+    """
+
+    _PHASE_AND_F2_PORTS = False
+
+    def __init__(self, *, start, goal, tau: float, alpha_z: float, beta_z: float,
+                 alpha_x: float, centers, widths, node_weights, f2_centers, f2_widths,
+                 groups: int = 1, coefficients=None, time_step: float,
+                 goal_time_constant_s: float | None = None):
+        if time_step is None or not time_step > 0:
+            raise ValueError(f"OnlineDmp is discrete: time_step must be > 0, got {time_step}")
+        if not alpha_x > 0:
+            raise ValueError(f"alpha_x must be > 0, got {alpha_x}")
+        super().__init__(start=start, goal=goal, tau=tau, alpha_z=alpha_z, beta_z=beta_z,
+                         centers=centers, widths=widths, time_step=time_step,
+                         goal_time_constant_s=goal_time_constant_s)
+        # the Mixer checks the nodes, the basis, groups and coefficients (one place)
+        mixer = Mixer(node_weights=node_weights, centers=f2_centers, widths=f2_widths,
+                      coefficients=coefficients, groups=groups)
+        if mixer.ndof != self.ndof:
+            raise ValueError(f"f2 node weights have {mixer.ndof} DOFs, the DMP {self.ndof}")
+        self.groups, self.n_nodes = mixer.groups, mixer.n_nodes
+        self._f2_centers, self._f2_widths = _as_basis(f2_centers, f2_widths, "f2 basis")
+        self._f2_features = _FeatureMemo(eq.f2_features)
+        self._nodes = _nodes_by_group(np.asarray(node_weights, dtype=float), self.n_nodes,
+                                      self.groups, self.ndof, self._f2_centers.size)
+        self._mix_memo = [None, None]
+        self._phase_start, self._phase_decay = eq.discrete_phase_constants(
+            time_step, tau, alpha_x)
+        self.DeclareDiscreteState(1)  # group 1: the phase
+        self.coefficients_parameter = self.DeclareNumericParameter(BasicVector(
+            mixer._check_coefficients(np.full(self.groups * self.n_nodes, 1.0 / self.n_nodes)
+                                      if coefficients is None else coefficients)))
+        self._check_coefficients = mixer._check_coefficients
+        self.coefficients_input = self.DeclareVectorInputPort(
+            "coefficients", self.groups * self.n_nodes)
+
+    def set_coefficients(self, context, b) -> None:
+        context.get_mutable_numeric_parameter(self.coefficients_parameter).SetFromVector(
+            self._check_coefficients(b))
+
+    def _phase(self, context) -> float:
+        return context.get_discrete_state(1).GetAtIndex(0)
+
+    def _f2(self, context, x: float) -> np.ndarray:
+        if self.coefficients_input.HasValue(context):
+            b = self.coefficients_input.Eval(context)
+        else:
+            b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
+        mixed = _mix_by_value(self._mix_memo, b, self._nodes, self.ndof,
+                              self._f2_centers.size)
+        return mixed @ self._f2_features(x, self._f2_centers, self._f2_widths)
+
+    def _reset(self, context, state):
+        super()._reset(context, state)
+        state.get_mutable_discrete_state(1).SetAtIndex(0, self._phase_start)
+
+    def _discrete_update(self, context, discrete_state):
+        super()._discrete_update(context, discrete_state)
+        discrete_state.get_mutable_vector(1).SetAtIndex(
+            0, context.get_discrete_state(1).GetAtIndex(0) * self._phase_decay)
 
 
 # -- online: goal and load as signals (issue 9) ---------------------------------------------------

@@ -170,6 +170,35 @@ def test_in_diagram_mixing_equals_numpy_premixing(arm, weights):
     assert np.max(today.error_m) < 1e-3
 
 
+def test_fused_online_dmp_is_the_three_systems_bit_for_bit(arm, weights):
+    """The engine's OnlineDmp (phase and mixing inside the DMP) logs exactly what
+    CanonicalSystem -> DmpSystem -> Mixer log, at both steps of the Richardson pair: hidden
+    loads with encoder noise, goal switches (the goal filter and the feed-forward at work)."""
+    from dmp_drake.diagram import build_diagram
+    from dmp_drake.systems import OnlineDmp
+    goals = np.array([[0.437, -0.018], [0.25, 0.05], [0.5, -0.05]])
+    switch = np.array([[0.3, 0.0], [0.45, -0.04], [0.5, -0.05]])
+    options = OnlineOptions.from_weights(weights, estimate_load=True, encoder_noise_rad=1e-4)
+    f1 = np.broadcast_to(weights.f1, (3,) + weights.f1.shape)
+    for h in (0.01, 0.02):
+        logs = []
+        for fused in (True, False):
+            rd = build_diagram(arm, 3, config=weights.config, time_step=h, online=options,
+                               fuse_online_dmp=fused)
+            assert isinstance(rd.dmp, OnlineDmp) == fused and (rd.mixer is None) == fused
+            logs.append(rd.run_online(goals_m=goals, loads_kg=[0.52, 0.3, 0.6], f1_weights=f1,
+                                      switch_goals_m=switch, switch_at_s=[1.0, 1.5, np.inf],
+                                      seeds=[7, 8, 9], duration_s=3.0))
+        fused_log, systems = logs
+        for name in ("gear", "gear_velocity", "drive", "drive_velocity", "load_estimate",
+                     "load_variance"):
+            np.testing.assert_array_equal(getattr(fused_log, name), getattr(systems, name))
+        assert np.ptp(fused_log.drive) > 0.5  # the arms really moved
+        assert np.ptp(fused_log.load_estimate[:, 0]) > 0.01  # the estimate really moved
+    with pytest.raises(ValueError, match="fuse_online_dmp"):
+        build_diagram(arm, 1, time_step=None, online=options, fuse_online_dmp=True)
+
+
 # -- the load estimator ------------------------------------------------------------------------
 def test_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
