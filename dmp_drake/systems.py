@@ -346,28 +346,10 @@ class Mixer(LeafSystem):
         # the Mixer has no time step of its own: memoise, bounded, whatever feeds its phase
         self._f2_features = _FeatureMemo(eq.f2_features)
         centers, widths = _as_basis(centers, widths, "f2 basis")
-        w = np.asarray(node_weights, dtype=float)
-        if w.ndim == 2:
-            w = w[None]
-        if w.ndim != 3 or w.shape[0] == 0:
-            raise ValueError(f"a Mixer needs at least one node of f2 weights shaped "
-                             f"(K, ndof, M); got shape {np.shape(node_weights)}")
-        self.n_nodes, self.ndof, m = w.shape
-        if m != centers.size:
-            raise ValueError(f"f2 weights have {m} columns but the basis has {centers.size}")
-        if not np.all(np.isfinite(w)):
-            raise ValueError("f2 weights contain NaN or infinity")
-        if isinstance(groups, bool) or int(groups) != groups or groups < 1 or \
-                self.ndof % int(groups):
-            raise ValueError(f"groups must be a positive divisor of ndof = {self.ndof}, "
-                             f"got {groups}")
-        self.groups = int(groups)
-        self.n_basis = m
-        if coefficients is None:
-            coefficients = np.full(self.groups * self.n_nodes, 1.0 / self.n_nodes)
+        w, self.groups, b = _check_mixture(node_weights, centers, groups, coefficients)
+        self.n_nodes, self.ndof, self.n_basis = w.shape
         self.weights_parameter = self.DeclareNumericParameter(BasicVector(w.ravel()))
-        self.coefficients_parameter = self.DeclareNumericParameter(
-            BasicVector(self._check_coefficients(coefficients)))
+        self.coefficients_parameter = self.DeclareNumericParameter(BasicVector(b))
         self.centers_parameter = self.DeclareNumericParameter(BasicVector(centers))
         self.widths_parameter = self.DeclareNumericParameter(BasicVector(widths))
         self.phase_input = self.DeclareVectorInputPort("phase", 1)
@@ -387,12 +369,7 @@ class Mixer(LeafSystem):
                                    self.all_parameters_ticket()})
 
     def _check_coefficients(self, b) -> np.ndarray:
-        b = np.asarray(b, dtype=float).ravel()
-        if b.shape != (self.groups * self.n_nodes,) or not np.all(np.isfinite(b)):
-            raise ValueError(f"mixing coefficients must be {self.groups * self.n_nodes} finite "
-                             f"numbers ({self.groups} group(s) x {self.n_nodes} nodes), got "
-                             f"shape {b.shape}")
-        return b
+        return _check_coefficients(b, self.groups, self.n_nodes)
 
     def set_coefficients(self, context, b):
         context.get_mutable_numeric_parameter(self.coefficients_parameter).SetFromVector(
@@ -446,6 +423,36 @@ class Mixer(LeafSystem):
         output.SetFromVector(mixed @ self._f2_features(x, centers, widths))
 
 
+def _check_mixture(node_weights, centers, groups, coefficients):
+    """(node weights (K, ndof, M), groups, coefficients (groups K)) checked; coefficients
+    default to the nodes' mean."""
+    w = np.asarray(node_weights, dtype=float)
+    if w.ndim == 2:
+        w = w[None]
+    if w.ndim != 3 or w.shape[0] == 0:
+        raise ValueError(f"a Mixer needs at least one node of f2 weights shaped "
+                         f"(K, ndof, M); got shape {np.shape(node_weights)}")
+    n_nodes, ndof, m = w.shape
+    if m != centers.size:
+        raise ValueError(f"f2 weights have {m} columns but the basis has {centers.size}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError("f2 weights contain NaN or infinity")
+    if isinstance(groups, bool) or int(groups) != groups or groups < 1 or ndof % int(groups):
+        raise ValueError(f"groups must be a positive divisor of ndof = {ndof}, got {groups}")
+    groups = int(groups)
+    if coefficients is None:
+        coefficients = np.full(groups * n_nodes, 1.0 / n_nodes)
+    return w, groups, _check_coefficients(coefficients, groups, n_nodes)
+
+
+def _check_coefficients(b, groups: int, n_nodes: int) -> np.ndarray:
+    b = np.asarray(b, dtype=float).ravel()
+    if b.shape != (groups * n_nodes,) or not np.all(np.isfinite(b)):
+        raise ValueError(f"mixing coefficients must be {groups * n_nodes} finite numbers "
+                         f"({groups} group(s) x {n_nodes} nodes), got shape {b.shape}")
+    return b
+
+
 def _nodes_by_group(node_weights, n_nodes: int, groups: int, ndof: int,
                     n_basis: int) -> np.ndarray:
     """(G, K, ndof / G x M): each group's K nodes side by side (one product per change of b)."""
@@ -493,30 +500,24 @@ class OnlineDmp(DmpSystem):
         super().__init__(start=start, goal=goal, tau=tau, alpha_z=alpha_z, beta_z=beta_z,
                          centers=centers, widths=widths, time_step=time_step,
                          goal_time_constant_s=goal_time_constant_s)
-        # the Mixer checks the nodes, the basis, groups and coefficients (one place)
-        mixer = Mixer(node_weights=node_weights, centers=f2_centers, widths=f2_widths,
-                      coefficients=coefficients, groups=groups)
-        if mixer.ndof != self.ndof:
-            raise ValueError(f"f2 node weights have {mixer.ndof} DOFs, the DMP {self.ndof}")
-        self.groups, self.n_nodes = mixer.groups, mixer.n_nodes
         self._f2_centers, self._f2_widths = _as_basis(f2_centers, f2_widths, "f2 basis")
+        w, self.groups, b = _check_mixture(node_weights, self._f2_centers, groups, coefficients)
+        if w.shape[1] != self.ndof:
+            raise ValueError(f"f2 node weights have {w.shape[1]} DOFs, the DMP {self.ndof}")
+        self.n_nodes = w.shape[0]
         self._f2_features = _FeatureMemo(eq.f2_features)
-        self._nodes = _nodes_by_group(np.asarray(node_weights, dtype=float), self.n_nodes,
-                                      self.groups, self.ndof, self._f2_centers.size)
+        self._nodes = _nodes_by_group(w, self.n_nodes, self.groups, self.ndof, w.shape[2])
         self._mix_memo = [None, None]
         self._phase_start, self._phase_decay = eq.discrete_phase_constants(
             time_step, tau, alpha_x)
         self.DeclareDiscreteState(1)  # group 1: the phase
-        self.coefficients_parameter = self.DeclareNumericParameter(BasicVector(
-            mixer._check_coefficients(np.full(self.groups * self.n_nodes, 1.0 / self.n_nodes)
-                                      if coefficients is None else coefficients)))
-        self._check_coefficients = mixer._check_coefficients
+        self.coefficients_parameter = self.DeclareNumericParameter(BasicVector(b))
         self.coefficients_input = self.DeclareVectorInputPort(
             "coefficients", self.groups * self.n_nodes)
 
     def set_coefficients(self, context, b) -> None:
         context.get_mutable_numeric_parameter(self.coefficients_parameter).SetFromVector(
-            self._check_coefficients(b))
+            _check_coefficients(b, self.groups, self.n_nodes))
 
     def _phase(self, context) -> float:
         return context.get_discrete_state(1).GetAtIndex(0)

@@ -4,8 +4,13 @@ rounds (best of three), workers started and banks built before the clock runs:
 * ``today``: numpy pre-mixing with the DMP systems in the loop (CanonicalSystem -> DmpSystem ->
   Mixer), the engine as it was when issue 9 was filed (``RolloutEngine(open_loop=False)``);
 * ``gear_table``: the engine now (the same rollouts, the DMP played from a GearTable);
-* ``mixing``: f2 mixed inside the Diagram from the known load;
-* ``estimator``: the load hidden, estimated from the springs (LoadEstimator).
+* ``mixing``: f2 mixed inside the Diagram from the known load (the engine's ``OnlineDmp``);
+* ``estimator``: the load hidden, estimated from the springs (LoadEstimator);
+* ``mixing_separate`` / ``estimator_separate``: the same with the three DMP systems apart
+  (``fuse_online=False``), as a user wires them.
+
+Also the largest difference of the terminal positions: in-Diagram mixing against the numpy
+pre-mixing, and the fused DMP against the three systems (estimator).
 
     .venv/bin/python docs/online/measure_throughput.py > docs/online/throughput.json
     (run twice; the second run's output is docs/online/throughput_repeat.json)
@@ -28,21 +33,24 @@ n = len(grid)
 online = Batch(grid.goals_m, grid.loads_kg, w.f1, np.zeros((n,) + w.f2.shape[1:]),
                seeds=_seeds(0, n))
 kw = dict(workers=2, arm=arm, config=w.config, hold_s=1.0)
+o_mix = _options(w, unknown_load=False, encoder_noise_rad=0.0, extrapolate=False)
+o_est = _options(w, unknown_load=True, encoder_noise_rad=0.0, extrapolate=False)
 runs = {
     "today": (ParallelEngine(open_loop=False, **kw), mixture_batch(w, grid.goals_m, grid.loads_kg)),
     "gear_table": (ParallelEngine(**kw), mixture_batch(w, grid.goals_m, grid.loads_kg)),
-    "mixing": (ParallelEngine(online=_options(w, unknown_load=False, encoder_noise_rad=0.0,
-                                              extrapolate=False), **kw), online),
-    "estimator": (ParallelEngine(online=_options(w, unknown_load=True, encoder_noise_rad=0.0,
-                                                 extrapolate=False), **kw), online),
+    "mixing": (ParallelEngine(online=o_mix, **kw), online),
+    "estimator": (ParallelEngine(online=o_est, **kw), online),
+    "mixing_separate": (ParallelEngine(online=o_mix, fuse_online=False, **kw), online),
+    "estimator_separate": (ParallelEngine(online=o_est, fuse_online=False, **kw), online),
 }
 for engine, batch in runs.values():  # start the workers, build their banks
     engine.run(batch.take(slice(0, 200)))
 t = {k: [] for k in runs}
+final = {}
 for _ in range(3):
     for k, (engine, batch) in runs.items():
         a = time.perf_counter()
-        engine.run(batch)
+        final[k] = engine.run(batch).final_position_m
         t[k].append(time.perf_counter() - a)
 for engine, _ in runs.values():
     engine.close()
@@ -52,5 +60,10 @@ print(json.dumps(dict(
     rollouts_per_s={k: n / v for k, v in best.items()},
     mixing_ratio=best["mixing"] / best["today"],
     estimator_ratio=best["estimator"] / best["today"],
+    estimator_separate_ratio=best["estimator_separate"] / best["today"],
+    fused_speedup=best["estimator_separate"] / best["estimator"],
     gear_table_speedup=best["today"] / best["gear_table"],
-    estimator_ratio_to_gear_table=best["estimator"] / best["gear_table"])))
+    estimator_ratio_to_gear_table=best["estimator"] / best["gear_table"],
+    mixing_max_difference_m=float(np.max(np.abs(final["mixing"] - final["today"]))),
+    fused_max_difference_m=float(np.max(np.abs(final["estimator"]
+                                               - final["estimator_separate"]))))))
