@@ -1221,6 +1221,9 @@ class PlantIdentifier(LeafSystem):
         return gear[:N], gear[N:], drive[:N], drive[N:]
 
     def _update(self, context, discrete_state):
+        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract)
+        if context.get_time() > self.identify_until_s + 1e-9:
+            return  # frozen: no later window is used, and the estimate is final
         x = context.get_discrete_state(0).get_value()
         parts = self._parts(x)
         count = int(round(parts[0][0]))
