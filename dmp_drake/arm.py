@@ -275,7 +275,8 @@ class ArmModel:
             raise UnreachableGoalError(f"goal must be {self.goal_dims} finite numbers "
                                        f"({', '.join(self.axis_names)}) in m, got "
                                        f"{np.asarray(goal_m).tolist()}")
-        what = "goal (" + ", ".join(f"{v:.4f}" for v in goal) + ") m"
+        what = "goal (" + ", ".join(f"{v:.4f}" if abs(v) < 1e6 else f"{v:.4g}"
+                                    for v in goal) + ") m"
         seeds = [np.array(self.ik_seed)]
         seeds.append(0.5 * (np.clip(self.lower_rad, -np.pi, np.pi)
                             + np.clip(self.upper_rad, -np.pi, np.pi)))
@@ -305,13 +306,19 @@ class ArmModel:
         residual = np.inf
         for _ in range(iterations):
             err = goal - self.forward_kinematics(theta)
-            residual = float(np.linalg.norm(err))
+            with np.errstate(over="ignore", invalid="ignore"):
+                residual = float(np.linalg.norm(err))
+            if not np.isfinite(residual):  # a goal so far away that its distance overflows
+                return theta, np.inf
             if residual < 1e-13:
                 break
             jac = self.jacobian(theta)
             lam = 1e-9 if residual < 1e-3 else 1e-4
-            step = np.linalg.solve(jac.T @ jac + lam * np.eye(self.n_joints), jac.T @ err)
-            norm = np.linalg.norm(step)
+            with np.errstate(over="ignore", invalid="ignore"):
+                step = np.linalg.solve(jac.T @ jac + lam * np.eye(self.n_joints), jac.T @ err)
+                norm = np.linalg.norm(step)
+            if not np.isfinite(norm):  # never hand Drake a non-finite posture
+                return theta, np.inf
             if norm > 0.5:  # a trust region keeps it on the seed's branch
                 step *= 0.5 / norm
             theta = theta + step

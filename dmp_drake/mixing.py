@@ -101,27 +101,44 @@ class NodeGrid:
         if goal.size != self.goal_dims:
             raise ValueError(f"mixing query needs {self.goal_dims} goal coordinates, got "
                              f"{goal.size}")
-        q = np.append(goal, load)
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f"mixing query must be finite, got {q.tolist()}")
-        if not extrapolate and not self.contains(goal, load):
+        return self.coefficients_many(goal[None], [load], extrapolate=extrapolate)[0]
+
+    def coefficients_many(self, goals_m, loads_kg, *, extrapolate: bool = False) -> np.ndarray:
+        """(B, ``n_nodes``) coefficients of B queries at once: goals (B, d) m, loads (B,) kg
+        (or one load for all). Each row is exactly ``coefficients`` of that query."""
+        goals = np.asarray(goals_m, dtype=float)
+        if goals.ndim != 2 or goals.shape[1] != self.goal_dims:
+            raise ValueError(f"mixing queries need {self.goal_dims} goal coordinates each, got "
+                             f"shape {goals.shape}")
+        loads = np.broadcast_to(np.asarray(loads_kg, dtype=float).ravel(), (len(goals),))
+        q = np.column_stack([goals, loads])
+        finite = np.isfinite(q).all(axis=1)
+        if not finite.all():
+            raise ValueError(f"mixing query must be finite, got {q[np.argmin(finite)].tolist()}")
+        tol = 1e-9
+        inside = np.all([(a[0] - tol <= v) & (v <= a[-1] + tol)
+                         for v, a in zip(q.T, self.axes)], axis=0)
+        if not extrapolate and not inside.all():
+            row = q[np.argmin(inside)]
             raise OutsideGridError(
-                "goal (" + ", ".join(f"{v:.4f}" for v in goal) + f") m with load {load:.3f} kg "
-                f"lies outside the trained grid {self.describe()}")
+                "goal (" + ", ".join(f"{v:.4f}" for v in row[:-1]) + f") m with load "
+                f"{row[-1]:.3f} kg lies outside the trained grid {self.describe()}")
         cells, fractions = [], []
-        for v, axis in zip(q, self.axes):
+        for v, axis in zip(q.T, self.axes):
             a = np.asarray(axis, dtype=float)
-            i = int(np.clip(np.searchsorted(a, v, side="right") - 1, 0, a.size - 2))
+            i = np.clip(np.searchsorted(a, v, side="right") - 1, 0, a.size - 2)
             cells.append(i)
             fractions.append((v - a[i]) / (a[i + 1] - a[i]))
-        b = np.zeros(self.shape)
+        b = np.zeros((len(q), self.n_nodes))
+        rows = np.arange(len(q))
         dims = len(self.shape)
-        for corner in np.ndindex(*(2,) * dims):
-            weight = 1.0
+        for corner in np.ndindex(*(2,) * dims):  # the 2^(d+1) corners of each query's cell
+            weight = np.ones(len(q))
             for d in range(dims):
-                weight *= fractions[d] if corner[d] else 1.0 - fractions[d]
-            b[tuple(c + k for c, k in zip(cells, corner))] += weight
-        return b.ravel()
+                weight = weight * (fractions[d] if corner[d] else 1.0 - fractions[d])
+            flat = np.ravel_multi_index([c + k for c, k in zip(cells, corner)], self.shape)
+            b[rows, flat] += weight
+        return b
 
 
 #: The paper's grid (SPEC section 3): 6 x 3 goals, 50 mm apart, and 2 loads.

@@ -696,12 +696,12 @@ class MixingCoefficients(LeafSystem):
             # b(g, m_0) is the goal weights times e_0 on the load axis (the fastest in the node
             # order); b(g, m_j) moves them to load node j
             L = self._loads.size
+            b0 = self.grid.coefficients_many(goal.reshape(self.n_arms, d), self._loads[0],
+                                             extrapolate=self.extrapolate)
+            b0 = b0.reshape(self.n_arms, -1, L)[:, :, 0]  # the goal weights per arm
             out = np.zeros((self.n_arms, L, self.grid.n_nodes))
-            for i in range(self.n_arms):
-                b0 = self.grid.coefficients(goal[d * i:d * (i + 1)], self._loads[0],
-                                            extrapolate=self.extrapolate).reshape(-1, L)
-                for j in range(L):
-                    out[i, j].reshape(-1, L)[:, j] = b0[:, 0]
+            for j in range(L):
+                out.reshape(self.n_arms, L, -1, L)[:, j, :, j] = b0
             return out
         return _memo_by_value(self._goal_memo, goal, compute)
 

@@ -4,7 +4,7 @@ oracles (tests/oracles.py), for the paper's arm (SPEC section 2)."""
 import numpy as np
 import pytest
 
-from dmp_drake.arm import UnreachableGoalError
+from dmp_drake.arm import UnreachableGoalError, load_model
 from dmp_drake.diagram import build_diagram
 from oracles import planar_fk, planar_gravity, planar_ik_elbow_down
 
@@ -81,3 +81,13 @@ def test_static_sag_matches_analytic_point_mass_equilibrium(arm):
     assert 25.0 < sag_mm.min() < 27.0 and 190.0 < sag_mm.max() < 192.0  # 26-191 mm (SPEC)
     # the gear side sat exactly on the IK goal: the sag is all compliance
     np.testing.assert_allclose(log.gear[-1], gear, atol=1e-9)
+
+
+@pytest.mark.parametrize("name, goal", [("planar2", [0.0, 4.782682782225193e+307]),
+                                        ("planar2", [1e300, -1e300]),
+                                        ("articulated3", [1e308, 0.0, 1e308])])
+def test_a_goal_whose_distance_overflows_is_unreachable_not_a_drake_abort(name, goal):
+    """Found by tests/test_fuzz.py: Newton's step overflowed to NaN and Drake's SetPositions
+    aborted on it (exit 1). Now refused like any unreachable goal."""
+    with pytest.raises(UnreachableGoalError, match="unreachable"):
+        load_model(name).inverse_kinematics(goal)

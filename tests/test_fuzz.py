@@ -44,7 +44,7 @@ def test_evaluate_arguments_work_or_fail_cleanly(x, y, load, hold, capsys):
                          capsys)
     assert code in (0, 2), (x, y, load, hold, code, out.err)
     if code == 0:
-        r = json.loads(out.stdout)  # strict JSON
+        r = json.loads(out.out)  # strict JSON
         assert r["ok"] and math.isfinite(r["error_m"])
     else:
         assert out.err.strip().splitlines()[-1].startswith("dmp-drake")
