@@ -55,14 +55,20 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
     big = candidates(weights, n_engine, seed)
     # the engine and, on the same candidates and workers, the engine with the DMP systems in
     # the loop (open_loop=False: CanonicalSystem -> DmpSystem -> Mixer instead of the
-    # GearTable), each timed twice, interleaved, best of the two
+    # GearTable) and the online engine with the load hidden (f2 mixed inside the Diagram from
+    # a LoadEstimator's estimate, issue 9), each timed twice, interleaved, best of the two
+    from .diagram import OnlineOptions
+    from .engine import Batch
     kw = dict(arm=arm, config=config, hold_s=0.0)
+    online = OnlineOptions.from_weights(weights, estimate_load=True, goal_switch=False)
+    hidden = Batch(big.goals_m, big.loads_kg, big.f1, np.zeros_like(big.f2))
     with ParallelEngine(workers=workers, executor=executor, **kw) as engine, \
-            ParallelEngine(workers=workers, executor=executor, open_loop=False, **kw) as loop:
+            ParallelEngine(workers=workers, executor=executor, open_loop=False, **kw) as loop, \
+            ParallelEngine(workers=workers, executor=executor, online=online, **kw) as est:
         same = engine.run(naive_batch)
-        for e in (engine, loop):  # warm the workers (and build their banks)
-            e.run(big.take(slice(0, e.bank_size * e.workers)))
-        engine_s = loop_s = np.inf
+        for e, b in ((engine, big), (loop, big), (est, hidden)):  # warm workers, build banks
+            e.run(b.take(slice(0, e.bank_size * e.workers)))
+        engine_s = loop_s = est_s = np.inf
         for _ in range(2):
             t0 = time.perf_counter()
             out = engine.run(big)
@@ -70,6 +76,9 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
             t0 = time.perf_counter()
             in_loop = loop.run(big)
             loop_s = min(loop_s, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            estimated = est.run(hidden)
+            est_s = min(est_s, time.perf_counter() - t0)
         workers_used = engine.workers
         bank = engine.bank_size
         step = engine.local.time_step
@@ -77,6 +86,7 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
     naive_rate = n_naive / naive_s
     engine_rate = n_engine / engine_s
     loop_rate = n_engine / loop_s
+    est_rate = n_engine / est_s
     return dict(
         naive_rollouts_per_s=naive_rate, engine_rollouts_per_s=engine_rate,
         ratio=engine_rate / naive_rate, max_abs_difference_m=float(diff.max()),
@@ -84,6 +94,12 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
         open_loop_speedup=engine_rate / loop_rate,
         open_loop_max_difference_m=float(np.max(np.abs(out.final_position_m -
                                                         in_loop.final_position_m))),
+        # issue 9's measure: the load hidden, time per rollout over the DMP-in-the-loop engine's
+        engine_online_estimator_rollouts_per_s=est_rate,
+        online_estimator_time_ratio=loop_rate / est_rate,
+        online_estimator_max_error_m=float(np.max(estimated.error_m)),
+        online_estimator_max_load_error_kg=float(np.max(np.abs(
+            estimated.load_estimate_kg - big.loads_kg))),
         agree_within_m=AGREEMENT_M, agree=bool(diff.max() <= AGREEMENT_M),
         workers=workers_used, bank_size=bank, engine_time_step_s=step,
         rollout_duration_s=config.duration_s, naive_rollouts=n_naive,

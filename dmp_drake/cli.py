@@ -621,7 +621,9 @@ def cmd_bench(args) -> int:
                            f"{1e3 * r['engine_time_step_s']:g} ms, {r['workers']} workers",
                  r["engine_rollouts_per_s"]),
                 ("", "the same with the DMP systems in the loop (no GearTable)",
-                 r["engine_dmp_in_loop_rollouts_per_s"])]
+                 r["engine_dmp_in_loop_rollouts_per_s"]),
+                ("", "online: load hidden, estimated, f2 mixed inside the Diagram",
+                 r["engine_online_estimator_rollouts_per_s"])]
         width = max(len(d) for _, d, _ in rows)
         for name, desc, rate in rows:
             print(f"{name:<6} ({desc}):{' ' * (width - len(desc))} {rate:9.2f} rollouts/s")
@@ -630,6 +632,10 @@ def cmd_bench(args) -> int:
               f"{'ok' if r['agree'] else 'FAILED'})")
         print(f"GearTable engine / DMP systems in the loop: {r['open_loop_speedup']:.2f}x, "
               f"terminal positions differ by {r['open_loop_max_difference_m']:.1g} m")
+        print(f"online estimator: {r['online_estimator_time_ratio']:.2f}x the time of the DMP "
+              f"systems in the loop (issue 9's target <= 1.5x); max error at T "
+              f"{1e3 * r['online_estimator_max_error_m']:.3f} mm, load estimate within "
+              f"{r['online_estimator_max_load_error_kg']:.4f} kg")
     return 0 if r["agree"] else 1
 
 

@@ -99,6 +99,11 @@ def test_bench_json_reports_both_ways_and_their_agreement():
     assert r["open_loop_max_difference_m"] == 0.0
     assert r["open_loop_speedup"] == pytest.approx(
         r["engine_rollouts_per_s"] / r["engine_dmp_in_loop_rollouts_per_s"])
+    # the online engine with the load hidden reaches the goals and finds the loads (issue 9)
+    assert r["online_estimator_max_error_m"] <= 2e-3
+    assert r["online_estimator_max_load_error_kg"] <= 0.01
+    assert r["online_estimator_time_ratio"] == pytest.approx(
+        r["engine_dmp_in_loop_rollouts_per_s"] / r["engine_online_estimator_rollouts_per_s"])
 
 
 def test_train_with_cmaes_and_an_f1_from_a_demonstration(tmp_path):
