@@ -406,8 +406,8 @@ def build_diagram(arm: ArmModel, n_arms: int = 1, *, config: DmpConfig = DmpConf
 
     ``fuse_online_dmp`` (discrete, online; what the rollout engine builds): CanonicalSystem ->
     DmpSystem -> Mixer are one :class:`~dmp_drake.systems.OnlineDmp` (``dmp``), bit for bit the
-    three systems' command with one Python update per step; ``canonical`` and ``mixer`` are
-    then None.
+    three systems' command with two Python callbacks per step instead of five; ``canonical``
+    and ``mixer`` are then None.
     """
     if open_loop_gear and (time_step is None or online is not None):
         raise ValueError("open_loop_gear needs a discrete Diagram without online signals")

@@ -474,8 +474,9 @@ class OnlineDmp(DmpSystem):
     """CanonicalSystem -> DmpSystem -> Mixer (coefficients port) as one discrete system.
 
     What the online rollout engine builds: the same discrete DMP as the three systems wired
-    together, bit for bit (``tests/test_online.py``), with one Python update per step instead
-    of the three systems' five callbacks. The phase is a second discrete state group holding
+    together, bit for bit (``tests/test_online.py``), with two Python callbacks per step (the
+    update and ``desired_state``) instead of the three systems' five (CanonicalSystem's update
+    and phase, DmpSystem's update and output, the Mixer's f2). The phase is a second discrete state group holding
     CanonicalSystem's x (reset to x(h / 2), then x <- x r, ``eq.discrete_phase_constants``);
     f2 is the Mixer's sum_k b_k W_k g(x) per group (arm), the weights mixed again only when b
     changes; everything else -- goal port, goal filter, f1's (g - y0) scaling, parameters,
