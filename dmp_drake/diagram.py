@@ -311,9 +311,8 @@ class RolloutDiagram:
         elif load_prior_kg is not None or load_prior_variance_kg2 is not None:
             for est in {id(e): e for e in (self.estimator, self.load_estimator)
                         if e is not None}.values():
-                default = est.GetMyContextFromRoot(root)
-                prior = default.get_numeric_parameter(est.prior_parameter).get_value() \
-                    if load_prior_kg is None else load_prior_kg
+                prior = est.prior(est.GetMyContextFromRoot(root)) if load_prior_kg is None \
+                    else load_prior_kg
                 est.set_prior(est.GetMyMutableContextFromRoot(root), prior,
                               load_prior_variance_kg2)
         if self.encoder is not None:

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (BasicVector, Diagram, DiagramBuilder, LeafSystem,
+                                       ValueProducer)
 
 from . import equations as eq
 from .config import DmpConfig
@@ -796,7 +797,90 @@ class EncoderNoise(LeafSystem):
         output.SetFromVector(x + np.concatenate([n, dn]))
 
 
-class LoadEstimator(LeafSystem):
+def _steps_per_period(period_s: float, hold_step_s: float) -> int:
+    r = period_s / hold_step_s
+    if abs(r - round(r)) > 1e-9 or round(r) < 1:
+        raise ValueError(f"the estimator period {period_s} s must be a multiple of the hold "
+                         f"step {hold_step_s} s")
+    return int(round(r))
+
+
+def _check_drive_index(drive_index, N: int) -> None:
+    if drive_index is not None and sorted(np.asarray(drive_index).tolist()) != list(range(N)):
+        raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
+
+
+class SpringImpulse(LeafSystem):
+    """The spring impulse a discrete plant holds between load-estimator samples, latched.
+
+    Inputs ``gear_state`` [q, dq/dt] and ``drive_state`` [theta, dtheta/dt], arm-major, N =
+    n_arms n joints (``drive_index`` maps them from a plant's state order). Every
+    ``hold_step_s`` (the plant's step h) it adds h (k (q - theta) + c dq/dt), what the plant
+    holds over that step (k, c: the model's springs and dampers); every ``period_s`` (r whole
+    steps) it latches the sum over the period just ended with the sample of that instant.
+    Output ``latch`` = [number of latches, their time, impulse, q - theta, theta, dtheta/dt,
+    dq/dt] (2 + 5 N). Nothing after ``until_s``.
+
+    A system of its own because it changes its state at every step: kept apart from the
+    estimate, the estimate's consumers (mixing coefficients, f2) are not recomputed at every
+    step, only when the estimate changes.
+    """
+
+    def __init__(self, arm, *, n_arms: int = 1, period_s: float, hold_step_s: float,
+                 drive_index=None, until_s: float | None = None):
+        super().__init__()
+        B, n = int(n_arms), arm.n_joints
+        self.N = N = B * n
+        self.hold_step_s = float(hold_step_s)
+        self._r = _steps_per_period(float(period_s), self.hold_step_s)
+        self.until_s = np.inf if until_s is None else float(until_s)
+        self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
+        _check_drive_index(self.drive_index, N)
+        self._k = np.tile(arm.stiffness, B)
+        self._c = np.tile(arm.damping, B)
+        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
+        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
+        # state: [count of steps, the running impulse (N), the latch (2 + 5 N)]
+        self.DeclareDiscreteState(1 + N + 2 + 5 * N)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.hold_step_s, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._reset)
+        self.latch_output = self.DeclareVectorOutputPort(
+            "latch", 2 + 5 * N, self._calc_latch, prerequisites_of_calc={self.xd_ticket()})
+
+    def _update(self, context, discrete_state):
+        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract)
+        t = context.get_time()
+        if t > self.until_s + 1e-9:
+            return
+        N = self.N
+        count = int(round(context.get_discrete_state(0).GetAtIndex(0)))
+        gear = self.gear_input.Eval(context)
+        drive = self.drive_input.Eval(context)
+        if self.drive_index is None:
+            theta, theta_dot = drive[:N], drive[N:]
+        else:
+            theta, theta_dot = drive[self.drive_index], drive[N + self.drive_index]
+        state = discrete_state.get_mutable_vector(0).get_mutable_value()
+        state[0] = count + 1
+        running = state[1:1 + N]
+        if count % self._r:  # between samples
+            running += self.hold_step_s * (self._k * (gear[:N] - theta) + self._c * gear[N:])
+            return
+        delta = gear[:N] - theta
+        latch = state[1 + N:]
+        latch[0], latch[1] = count // self._r + 1, t
+        latch[2:] = np.concatenate([running, delta, theta, theta_dot, gear[N:]])
+        running[:] = self.hold_step_s * (self._k * delta + self._c * gear[N:])
+
+    def _reset(self, context, discrete_state):
+        discrete_state.get_mutable_vector(0).SetFromVector(
+            np.zeros(context.get_discrete_state(0).size()))
+
+    def _calc_latch(self, context, output):
+        output.SetFromVector(context.get_discrete_state(0).get_value()[1 + self.N:])
+
+
+class LoadEstimator(Diagram):
     r"""Estimate of the unknown point load m (kg) from the series springs, per arm of a bank.
 
     Inputs ``gear_state`` = [q, dq/dt] (the DMP's ``desired_state``) and ``drive_state`` =
@@ -840,7 +924,16 @@ class LoadEstimator(LeafSystem):
     prior only once the arm lifts the load.
 
     Discrete, period ``period_s``: the first update (t = 0) stores the sample, every later one
-    adds the period that ends at it, up to ``until_s`` (None: always). **An external force is
+    adds the period that ends at it, up to ``until_s`` (None: always).
+
+    **Structure.** A Diagram of two LeafSystems, wired inside, with the ports above:
+    ``hold_step_s`` given (a discrete plant of that step), a :class:`SpringImpulse` sums the
+    held spring impulse at every step and latches it with the sample at every period, and the
+    estimator proper reads the latch half a step later, so the estimate -- and the mixing and
+    DMP that follow it -- change once per period, not at every step (the same numbers: the
+    latched sample is the one of the period's instant, and consumers at the plant's ticks see
+    the estimate of the same samples as before). For a continuous gear (``hold_step_s=None``)
+    the estimator samples its inputs at the period itself. **An external force is
     indistinguishable from load** in this equation: a push during the hold would be learnt as
     a heavier load, the mixing would raise f2 and the joint would look 1.2-2.4x stiffer than
     its spring (measured, planar2). The online Diagram therefore stops at the movement's end T
@@ -852,7 +945,53 @@ class LoadEstimator(LeafSystem):
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
                  hold_step_s: float | None = None, ignore_before_s: float = 0.0,
                  until_s: float | None = None):
-        super().__init__()
+        Diagram.__init__(self)
+        _check_drive_index(drive_index, arm.n_joints * int(n_arms))  # before any Drake work
+        if hold_step_s is not None:
+            _steps_per_period(float(period_s), float(hold_step_s))
+        builder = DiagramBuilder()
+        core = builder.AddNamedSystem("estimator", _LoadEstimatorCore(
+            arm, n_arms=n_arms, period_s=period_s, prior_kg=prior_kg,
+            prior_variance_kg2=prior_variance_kg2, sigma=sigma, drive_index=drive_index,
+            hold_step_s=hold_step_s, ignore_before_s=ignore_before_s, until_s=until_s))
+        impulse = None
+        if hold_step_s is None:
+            inputs = core
+        else:
+            impulse = inputs = builder.AddNamedSystem("spring_impulse", SpringImpulse(
+                arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
+                drive_index=drive_index, until_s=until_s))
+            builder.Connect(impulse.latch_output, core.latch_input)
+        builder.ExportInput(inputs.gear_input, "gear_state")
+        builder.ExportInput(inputs.drive_input, "drive_state")
+        builder.ExportOutput(core.load_output, "load_kg")
+        builder.ExportOutput(core.variance_output, "variance_kg2")
+        builder.BuildInto(self)
+        self.set_name("load_estimator")
+        self.estimator, self.spring_impulse = core, impulse
+        self.arm, self.n_arms, self.period_s = arm, core.n_arms, core.period_s
+        self.hold_step_s, self.until_s = core.hold_step_s, core.until_s
+        self.gear_input, self.drive_input = self.get_input_port(0), self.get_input_port(1)
+        self.load_output, self.variance_output = self.get_output_port(0), self.get_output_port(1)
+
+    def set_prior(self, context, prior_kg, prior_variance_kg2=None) -> None:
+        """Set the prior in this system's ``context`` (``GetMyMutableContextFromRoot``)."""
+        self.estimator.set_prior(self.GetMutableSubsystemContext(self.estimator, context),
+                                 prior_kg, prior_variance_kg2)
+
+    def prior(self, context) -> np.ndarray:
+        """The prior mean (kg, per arm) in this system's ``context``."""
+        return self.estimator.prior(self.GetSubsystemContext(self.estimator, context))
+
+
+class _LoadEstimatorCore(LeafSystem):
+    """The estimator proper of :class:`LoadEstimator` (its docstring has the method)."""
+
+    def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
+                 prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
+                 hold_step_s: float | None = None, ignore_before_s: float = 0.0,
+                 until_s: float | None = None):
+        LeafSystem.__init__(self)
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         self.until_s = np.inf if until_s is None else float(until_s)
         n, B = arm.n_joints, self.n_arms
@@ -873,25 +1012,22 @@ class LoadEstimator(LeafSystem):
         self.prior_variance_parameter = self.DeclareNumericParameter(
             BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
         self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
-        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
-        if self.drive_index is not None and sorted(self.drive_index.tolist()) != list(range(N)):
-            raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
-        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
-        # state: [count, A (B), b (B), held gear impulse since the last sample (N), and at
-        #         the last sample: delta, theta, theta dot, gear velocity, p0, p1, r0, r1
-        #         (N each), M0, M1 blocks (B n n), and the posterior: estimate, variance (B)]
-        self._n_state = 1 + 2 * B + 9 * N + 2 * B * n * n + 2 * B
-        self.DeclareDiscreteState(self._n_state)
+        _check_drive_index(self.drive_index, N)
         self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
-        step = self.period_s
-        if self.hold_step_s is not None:
-            r = self.period_s / self.hold_step_s
-            if abs(r - round(r)) > 1e-9 or round(r) < 1:
-                raise ValueError(f"the estimator period {period_s} s must be a multiple of the "
-                                 f"hold step {hold_step_s} s")
-            self._steps_per_period = int(round(r))
-            step = self.hold_step_s
-        self.DeclarePeriodicDiscreteUpdateEvent(step, 0.0, self._update)
+        if self.hold_step_s is None:  # a continuous gear: sample the inputs at the period
+            self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
+            self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
+            offset = 0.0
+        else:  # a discrete plant: the SpringImpulse's latch, half a step after each sample
+            _steps_per_period(self.period_s, self.hold_step_s)
+            self.latch_input = self.DeclareVectorInputPort("latch", 2 + 5 * N)
+            offset = 0.5 * self.hold_step_s
+        # state: [count of samples, A (B), b (B), and at the last sample: delta, theta, theta
+        #         dot, gear velocity, p0, p1, r0, r1 (N each), M0, M1 blocks (B n n), and the
+        #         posterior: estimate, variance (B)]
+        self._n_state = 1 + 2 * B + 8 * N + 2 * B * n * n + 2 * B
+        self.DeclareDiscreteState(self._n_state)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, offset, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
         self.ignore_before_s = float(ignore_before_s)
         self.load_output = self.DeclareVectorOutputPort(
@@ -957,7 +1093,7 @@ class LoadEstimator(LeafSystem):
         B, n = self.n_arms, self.arm.n_joints
         N = B * n
         parts, i = [], 0
-        for size in (1, B, B, N, N, N, N, N, N, N, N, N, B * n * n, B * n * n):
+        for size in (1, B, B, N, N, N, N, N, N, N, N, B * n * n, B * n * n):
             parts.append(x[i:i + size])
             i += size
         parts[-2] = parts[-2].reshape(B, n, n)
@@ -978,28 +1114,26 @@ class LoadEstimator(LeafSystem):
         return T if self.hold_step_s is None else T - 0.5 * self.hold_step_s * (f1 - f0)
 
     def _update(self, context, discrete_state):
-        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract):
-        # an update that changes nothing returns at once, one that changes a little writes it
-        # in place
-        t = context.get_time()
-        if t > self.until_s + 1e-9:
-            return  # frozen: no sample after until_s can add data, and the estimate is final
+        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract): an
+        # update that changes nothing returns at once
         x = context.get_discrete_state(0).get_value()
         count = int(round(x[0]))
         N = self.arm.n_joints * self.n_arms
-        i_impulse = 1 + 2 * self.n_arms
-        if self.hold_step_s is not None and count % self._steps_per_period:
-            # between samples: only the held gear impulse, h (k (q_j - theta_j) + c dq_j/dt)
-            gear = self.gear_input.Eval(context)
-            drive = self.drive_input.Eval(context)
-            theta = drive[:N] if self.drive_index is None else drive[self.drive_index]
-            state = discrete_state.get_mutable_vector(0).get_mutable_value()
-            state[0] = count + 1
-            state[i_impulse:i_impulse + N] += self.hold_step_s * (
-                self._k * (gear[:N] - theta) + self._c * gear[N:])
-            return
-        _, A, b, impulse, *old = self._split(x)
-        delta, theta, theta_dot, gear_v = self._sample(context)
+        if self.hold_step_s is None:
+            t = context.get_time()
+            if t > self.until_s + 1e-9:
+                return  # frozen: no sample after until_s can add data, and the estimate is final
+            delta, theta, theta_dot, gear_v = self._sample(context)
+        else:
+            latch = self.latch_input.Eval(context)
+            if int(round(latch[0])) == count:
+                return  # no new sample (after until_s the SpringImpulse latches no more)
+            if int(round(latch[0])) != count + 1:  # a bug, not a diverging rollout
+                raise AssertionError(f"the load estimator missed a sample: latch "
+                                     f"{int(round(latch[0]))} after {count}")
+            t = latch[1]
+            impulse, delta, theta, theta_dot, gear_v = latch[2:].reshape(5, N)
+        _, A, b, *old = self._split(x)
         new_terms = self._model_terms(theta, theta_dot)
         A, b = A.copy(), b.copy()
         if count > 0 and self.ignore_before_s + 1e-9 < t:
@@ -1017,18 +1151,16 @@ class LoadEstimator(LeafSystem):
                     (gear_v0 - v0) - (gear_v - theta_dot))) + self._c * (delta - d0)
             else:
                 # the discrete plant holds the gear's k q + c dq/dt and the spring's -k theta
-                # over each step (summed exactly, above); its damping -c dtheta/dt is
-                # implicit, so its impulse is exactly -c [theta]
+                # over each step (summed exactly by the SpringImpulse); its damping
+                # -c dtheta/dt is implicit, so its impulse is exactly -c [theta]
                 spring = impulse - self._c * (theta - th0)
             y = spring - (p01 - p00) + dM0v - self._integral(r00, r01)
             phi = (p11 - p10) - dM1v + self._integral(r10, r11)
             A += (phi * phi).reshape(B, -1).sum(axis=1)
             b += (phi * y).reshape(B, -1).sum(axis=1)
-        impulse = np.zeros(N) if self.hold_step_s is None else \
-            self.hold_step_s * (self._k * delta + self._c * gear_v)
         p0, p1, r0, r1, M0, M1 = new_terms
         discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
-            [[count + 1], A, b, impulse, delta, theta, theta_dot, gear_v, p0, p1, r0, r1,
+            [[count + 1], A, b, delta, theta, theta_dot, gear_v, p0, p1, r0, r1,
              M0.ravel(), M1.ravel(), *self._posterior(context, A, b)]))
 
     def _posterior(self, context, A, b):
@@ -1046,6 +1178,9 @@ class LoadEstimator(LeafSystem):
 
     def _calc_variance(self, context, output):
         output.SetFromVector(context.get_discrete_state(0).get_value()[-self.n_arms:])
+
+    def prior(self, context) -> np.ndarray:
+        return context.get_numeric_parameter(self.prior_parameter).get_value().copy()
 
 
 # -- self-calibration: identify m, k, c; correct the feed-forward (issue 13) ----------------------
@@ -1142,6 +1277,10 @@ class PlantIdentifier(LeafSystem):
         self.damping_output = self.DeclareVectorOutputPort(
             "damping", N, lambda c, o: o.SetFromVector(self._x(c)[:, 1 + n:].ravel()),
             prerequisites_of_calc=deps)
+
+    def prior(self, context) -> np.ndarray:
+        """The load prior's mean (kg, per arm) in ``context``."""
+        return context.get_numeric_parameter(self.prior_parameter).get_value().copy()
 
     def set_prior(self, context, prior_kg, prior_variance_kg2=None) -> None:
         B = self.n_arms

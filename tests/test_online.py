@@ -199,6 +199,27 @@ def test_fused_online_dmp_is_the_three_systems_bit_for_bit(arm, weights):
         build_diagram(arm, 1, time_step=None, online=options, fuse_online_dmp=True)
 
 
+def test_a_reused_online_bank_gives_a_fresh_banks_results(arm, weights):
+    """The engine reuses its bank Diagrams: every online system (estimator, spring impulse,
+    encoder, DMP) must start each run afresh -- a second batch equals a fresh engine's."""
+    options = OnlineOptions.from_weights(weights, estimate_load=True, encoder_noise_rad=1e-4)
+    f2 = np.zeros((3, 2, weights.config.n_f2))
+    first = Batch([[0.3, 0.0], [0.45, 0.04], [0.5, -0.05]], [0.35, 0.55, 0.45], weights.f1, f2,
+                  seeds=[1, 2, 3])
+    second = Batch([[0.437, -0.018], [0.25, 0.05], [0.33, 0.01]], [0.52, 0.3, 0.41],
+                   weights.f1, f2, seeds=[4, 5, 6])
+
+    def engine():
+        return RolloutEngine(arm=arm, bank_size=3, config=weights.config, online=options)
+    reused = engine()
+    reused.run(first)
+    again, fresh = reused.run(second), engine().run(second)
+    assert again.ok.all()
+    for name in ("final_position_m", "hold_position_m", "load_estimate_kg"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh, name))
+    assert np.max(np.abs(again.load_estimate_kg - second.loads_kg)) < 0.01
+
+
 # -- the load estimator ------------------------------------------------------------------------
 def test_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
