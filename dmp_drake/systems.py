@@ -1012,6 +1012,10 @@ class _LoadEstimatorCore(LeafSystem):
         self.prior_variance_parameter = self.DeclareNumericParameter(
             BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
         self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
+        self._prior_terms = self.DeclareCacheEntry(
+            "prior mean, prior information and sigma^2",
+            ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_prior_terms),
+            prerequisites_of_calc={self.all_parameters_ticket()})
         _check_drive_index(self.drive_index, N)
         self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
         if self.hold_step_s is None:  # a continuous gear: sample the inputs at the period
@@ -1026,6 +1030,8 @@ class _LoadEstimatorCore(LeafSystem):
         #         dot, gear velocity, p0, p1, r0, r1 (N each), M0, M1 blocks (B n n), and the
         #         posterior: estimate, variance (B)]
         self._n_state = 1 + 2 * B + 8 * N + 2 * B * n * n + 2 * B
+        ends = np.cumsum([0, 1, B, B, N, N, N, N, N, N, N, N, B * n * n, B * n * n])
+        self._layout = list(zip(ends[:-1].tolist(), ends[1:].tolist()))
         self.DeclareDiscreteState(self._n_state)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, offset, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
@@ -1090,15 +1096,12 @@ class _LoadEstimatorCore(LeafSystem):
         return (M0 @ v).ravel(), (M1 @ v).ravel(), r0, r1, M0, M1
 
     def _split(self, x):
+        """Views of the state's parts (without the posterior, the last 2 B)."""
+        parts = [x[a:b] for a, b in self._layout]
         B, n = self.n_arms, self.arm.n_joints
-        N = B * n
-        parts, i = [], 0
-        for size in (1, B, B, N, N, N, N, N, N, N, N, B * n * n, B * n * n):
-            parts.append(x[i:i + size])
-            i += size
         parts[-2] = parts[-2].reshape(B, n, n)
         parts[-1] = parts[-1].reshape(B, n, n)
-        return parts  # without the posterior (the last 2 B)
+        return parts
 
     def _reset(self, context, discrete_state):
         x = np.zeros(self._n_state)
@@ -1165,12 +1168,15 @@ class _LoadEstimatorCore(LeafSystem):
 
     def _posterior(self, context, A, b):
         """(estimate, variance) from the sums A = sum |phi|^2, b = sum phi . y and the prior."""
-        p = context.get_numeric_parameter
-        prior = p(self.prior_parameter).get_value()
-        info0 = 1.0 / p(self.prior_variance_parameter).get_value()
-        s2 = p(self.sigma_parameter).get_value()[0] ** 2
+        prior, info0, s2 = self._prior_terms.Eval(context)
         info = info0 + A / s2
         return (prior * info0 + b / s2) / info, 1.0 / info
+
+    def _calc_prior_terms(self, context, value) -> None:
+        p = context.get_numeric_parameter
+        value.set_value((p(self.prior_parameter).get_value().copy(),
+                         1.0 / p(self.prior_variance_parameter).get_value(),
+                         p(self.sigma_parameter).get_value()[0] ** 2))
 
     def _calc_load(self, context, output):
         output.SetFromVector(context.get_discrete_state(0).get_value()[-2 * self.n_arms:
@@ -1754,8 +1760,9 @@ def _load_prior(arm, prior_kg, prior_variance_kg2):
 
 def _bank_terms(plant, order, blocks, ctx, theta, theta_dot):
     """(M blocks (B, n, n), C - tau_g (N)) of a controller bank (``_controller_bank``) in
-    arm-major order (``order``: the plant index of each arm-major dof) at (theta, theta_dot)."""
-    if np.array_equal(order, np.arange(order.size)):
+    arm-major order (``order``: the plant index of each arm-major dof, or None when that is
+    the plant's own order) at (theta, theta_dot)."""
+    if order is None:
         plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
         M = plant.CalcMassMatrix(ctx)
         r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
@@ -1785,4 +1792,4 @@ def _controller_bank(arm, n_arms: int):
     for inst in instances:
         plant.GetBodyByName(arm.load_body, inst).SetMass(ctx1, 1.0)
         plant.GetBodyByName(arm.load_body, inst).SetMass(ctx0, 0.0)
-    return plant, order, ctx1, ctx0
+    return plant, None if np.array_equal(order, np.arange(order.size)) else order, ctx1, ctx0
