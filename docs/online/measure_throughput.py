@@ -12,10 +12,15 @@ rounds (best of three), workers started and banks built before the clock runs:
 Also the largest difference of the terminal positions: in-Diagram mixing against the numpy
 pre-mixing, and the fused DMP against the three systems (estimator).
 
-    .venv/bin/python docs/online/measure_throughput.py > docs/online/throughput.json
+Rounds (default 3) are interleaved; the machine's speed drifts between rounds, so besides the
+best of each engine the output has, per round, the estimator's time over today's in that same
+round, and their median.
+
+    .venv/bin/python docs/online/measure_throughput.py [ROUNDS] > docs/online/throughput.json
     (run twice; the second run's output is docs/online/throughput_repeat.json)
 """
 import json
+import sys
 import time
 
 import numpy as np
@@ -47,7 +52,8 @@ for engine, batch in runs.values():  # start the workers, build their banks
     engine.run(batch.take(slice(0, 200)))
 t = {k: [] for k in runs}
 final = {}
-for _ in range(3):
+rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+for _ in range(rounds):
     for k, (engine, batch) in runs.items():
         a = time.perf_counter()
         final[k] = engine.run(batch).final_position_m
@@ -55,11 +61,14 @@ for _ in range(3):
 for engine, _ in runs.values():
     engine.close()
 best = {k: min(v) for k, v in t.items()}
+round_ratios = [e / d for e, d in zip(t["estimator"], t["today"])]
 print(json.dumps(dict(
-    rollouts=n, workers=2, seconds=t, best=best,
+    rollouts=n, workers=2, rounds=rounds, seconds=t, best=best,
     rollouts_per_s={k: n / v for k, v in best.items()},
     mixing_ratio=best["mixing"] / best["today"],
     estimator_ratio=best["estimator"] / best["today"],
+    estimator_round_ratios=round_ratios,
+    estimator_median_round_ratio=float(np.median(round_ratios)),
     estimator_separate_ratio=best["estimator_separate"] / best["today"],
     fused_speedup=best["estimator_separate"] / best["estimator"],
     gear_table_speedup=best["today"] / best["gear_table"],
