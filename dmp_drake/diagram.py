@@ -308,13 +308,13 @@ class RolloutDiagram:
             # adapt with the load known: the identifier's m is pinned at it
             self.identifier.set_prior(self.identifier.GetMyMutableContextFromRoot(root), loads,
                                       np.full(n, KNOWN_LOAD_VARIANCE_KG2))
-        elif load_prior_kg is not None or load_prior_variance_kg2 is not None:
+        else:  # this run's prior, or the estimators' own (a reused bank keeps no earlier one)
             for est in {id(e): e for e in (self.estimator, self.load_estimator)
                         if e is not None}.values():
-                prior = est.prior(est.GetMyContextFromRoot(root)) if load_prior_kg is None \
-                    else load_prior_kg
-                est.set_prior(est.GetMyMutableContextFromRoot(root), prior,
-                              load_prior_variance_kg2)
+                prior = est.default_prior[0] if load_prior_kg is None else load_prior_kg
+                var = est.default_prior[1] if load_prior_variance_kg2 is None \
+                    else load_prior_variance_kg2
+                est.set_prior(est.GetMyMutableContextFromRoot(root), prior, var)
         if self.encoder is not None:
             self.encoder.set_noise(self.encoder.GetMyMutableContextFromRoot(root),
                                    float(self.online.encoder_noise_rad),

@@ -475,7 +475,9 @@ class OnlineDmp(DmpSystem):
     """CanonicalSystem -> DmpSystem -> Mixer (coefficients port) as one discrete system.
 
     What the online rollout engine builds: the same discrete DMP as the three systems wired
-    together, bit for bit (``tests/test_online.py``), with two Python callbacks per step (the
+    together, bit for bit with the ``coefficients`` port connected as the engine wires it
+    (``tests/test_online.py``; the tau and alpha_x of its phase are constructor constants,
+    where CanonicalSystem holds them as parameters), with two Python callbacks per step (the
     update and ``desired_state``) instead of the three systems' five (CanonicalSystem's update
     and phase, DmpSystem's update and output, the Mixer's f2). The phase is a second discrete state group holding
     CanonicalSystem's x (reset to x(h / 2), then x <- x r, ``eq.discrete_phase_constants``);
@@ -930,10 +932,11 @@ class LoadEstimator(Diagram):
     ``hold_step_s`` given (a discrete plant of that step), a :class:`SpringImpulse` sums the
     held spring impulse at every step and latches it with the sample at every period, and the
     estimator proper reads the latch half a step later, so the estimate -- and the mixing and
-    DMP that follow it -- change once per period, not at every step (the same numbers: the
-    latched sample is the one of the period's instant, and consumers at the plant's ticks see
-    the estimate of the same samples as before). For a continuous gear (``hold_step_s=None``)
-    the estimator samples its inputs at the period itself. **An external force is
+    DMP that follow it -- change once per period, not at every step. At the plant's ticks the
+    numbers are those of a single system updating at the period's instant (the latched sample
+    is that instant's, and a consumer at the next tick sees the same estimate); only a reader
+    between ticks (t_k < t <= t_k + h / 2) would see the previous estimate. For a continuous
+    gear (``hold_step_s=None``) the estimator samples its inputs at the period itself. **An external force is
     indistinguishable from load** in this equation: a push during the hold would be learnt as
     a heavier load, the mixing would raise f2 and the joint would look 1.2-2.4x stiffer than
     its spring (measured, planar2). The online Diagram therefore stops at the movement's end T
@@ -969,6 +972,7 @@ class LoadEstimator(Diagram):
         builder.BuildInto(self)
         self.set_name("load_estimator")
         self.estimator, self.spring_impulse = core, impulse
+        self.default_prior = core.default_prior  # (mean, variance) per arm, as constructed
         self.arm, self.n_arms, self.period_s = arm, core.n_arms, core.period_s
         self.hold_step_s, self.until_s = core.hold_step_s, core.until_s
         self.gear_input, self.drive_input = self.get_input_port(0), self.get_input_port(1)
@@ -997,10 +1001,12 @@ class _LoadEstimatorCore(LeafSystem):
         n, B = arm.n_joints, self.n_arms
         N = n * B
         prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
+        self.default_prior = (np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy(),
+                              np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy())
         # the estimator's own model of the bank (a controller's model: never the simulated one)
         plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
-        self._order = order  # plant index of arm-major dof
+        self._order = order  # plant index of arm-major dof (None: the plant's own order)
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
@@ -1237,6 +1243,8 @@ class PlantIdentifier(LeafSystem):
         N = n * B
         self.n_params = P = 1 + 2 * n
         prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
+        self.default_prior = (np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy(),
+                              np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy())
         plant, self._order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))

@@ -201,7 +201,8 @@ def test_fused_online_dmp_is_the_three_systems_bit_for_bit(arm, weights):
 
 def test_a_reused_online_bank_gives_a_fresh_banks_results(arm, weights):
     """The engine reuses its bank Diagrams: every online system (estimator, spring impulse,
-    encoder, DMP) must start each run afresh -- a second batch equals a fresh engine's."""
+    encoder, DMP) and the estimator's prior must start each run afresh -- a second batch
+    equals a fresh engine's."""
     options = OnlineOptions.from_weights(weights, estimate_load=True, encoder_noise_rad=1e-4)
     f2 = np.zeros((3, 2, weights.config.n_f2))
     first = Batch([[0.3, 0.0], [0.45, 0.04], [0.5, -0.05]], [0.35, 0.55, 0.45], weights.f1, f2,
@@ -212,6 +213,7 @@ def test_a_reused_online_bank_gives_a_fresh_banks_results(arm, weights):
     def engine():
         return RolloutEngine(arm=arm, bank_size=3, config=weights.config, online=options)
     reused = engine()
+    first.load_prior_kg = np.array([0.31, 0.58, 0.33])  # a prior of its own: not kept
     reused.run(first)
     again, fresh = reused.run(second), engine().run(second)
     assert again.ok.all()
