@@ -925,7 +925,7 @@ class LoadEstimator(Diagram):
     prior, and what ``variance_kg2`` reports). Hanging at rest, G1 = 0: the estimate leaves the
     prior only once the arm lifts the load.
 
-    Discrete, period ``period_s``: the first update (t = 0) stores the sample, every later one
+    Discrete, period ``period_s``: the first sample (t = 0) is stored, every later one
     adds the period that ends at it, up to ``until_s`` (None: always).
 
     **Structure.** A Diagram of two LeafSystems, wired inside, with the ports above:
