@@ -253,9 +253,7 @@ class DmpSystem(LeafSystem):
 
     def _goal_target(self, context) -> np.ndarray:
         """The unfiltered goal: the port when connected, else the parameter."""
-        if self.goal_input.HasValue(context):
-            return self.goal_input.Eval(context)
-        return context.get_numeric_parameter(self.goal_parameter).get_value()
+        return _port_or_parameter(context, self.goal_input, self.goal_parameter)
 
     def _state_vector(self, context) -> np.ndarray:
         if self.time_step is None:
@@ -369,12 +367,9 @@ class Mixer(LeafSystem):
             prerequisites_of_calc={self.phase_input.ticket(), self.coefficients_input.ticket(),
                                    self.all_parameters_ticket()})
 
-    def _check_coefficients(self, b) -> np.ndarray:
-        return _check_coefficients(b, self.groups, self.n_nodes)
-
     def set_coefficients(self, context, b):
         context.get_mutable_numeric_parameter(self.coefficients_parameter).SetFromVector(
-            self._check_coefficients(b))
+            _check_coefficients(b, self.groups, self.n_nodes))
 
     def set_node_weights(self, context, node_weights):
         w = np.asarray(node_weights, dtype=float).reshape(-1)
@@ -416,10 +411,7 @@ class Mixer(LeafSystem):
         # b may change while the arm moves (a goal switch, a load estimate): the weights are
         # mixed, sum_k b_k W_k per group, whenever b changes, then evaluated at the phase
         w, centers, widths, memo = self._nodes.Eval(context)
-        if self.coefficients_input.HasValue(context):
-            b = self.coefficients_input.Eval(context)
-        else:
-            b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
+        b = _port_or_parameter(context, self.coefficients_input, self.coefficients_parameter)
         mixed = _mix_by_value(memo, b, w, self.ndof, self.n_basis)
         output.SetFromVector(mixed @ self._f2_features(x, centers, widths))
 
@@ -479,11 +471,11 @@ class OnlineDmp(DmpSystem):
     (``tests/test_online.py``; the tau and alpha_x of its phase are constructor constants,
     where CanonicalSystem holds them as parameters), with two Python callbacks per step (the
     update and ``desired_state``) instead of the three systems' five (CanonicalSystem's update
-    and phase, DmpSystem's update and output, the Mixer's f2). The phase is a second discrete state group holding
-    CanonicalSystem's x (reset to x(h / 2), then x <- x r, ``eq.discrete_phase_constants``);
-    f2 is the Mixer's sum_k b_k W_k g(x) per group (arm), the weights mixed again only when b
-    changes; everything else -- goal port, goal filter, f1's (g - y0) scaling, parameters,
-    ``desired_state`` -- is :class:`DmpSystem`'s.
+    and phase, DmpSystem's update and output, the Mixer's f2). The phase is a second discrete
+    state group holding CanonicalSystem's x (reset to x(h / 2), then x <- x r,
+    ``eq.discrete_phase_constants``); f2 is the Mixer's sum_k b_k W_k g(x) per group (arm),
+    the weights mixed again only when b changes; everything else -- goal port, goal filter,
+    f1's (g - y0) scaling, parameters, ``desired_state`` -- is :class:`DmpSystem`'s.
 
     Ports: ``goal`` (ndof, joint space; the ``goal`` parameter when unconnected) and
     ``coefficients`` (groups x K; the ``coefficients`` parameter when unconnected); output
@@ -527,10 +519,7 @@ class OnlineDmp(DmpSystem):
         return context.get_discrete_state(1).GetAtIndex(0)
 
     def _f2(self, context, x: float) -> np.ndarray:
-        if self.coefficients_input.HasValue(context):
-            b = self.coefficients_input.Eval(context)
-        else:
-            b = context.get_numeric_parameter(self.coefficients_parameter).get_value()
+        b = _port_or_parameter(context, self.coefficients_input, self.coefficients_parameter)
         mixed = _mix_by_value(self._mix_memo, b, self._nodes, self.ndof,
                               self._f2_centers.size)
         return mixed @ self._f2_features(x, self._f2_centers, self._f2_widths)
@@ -546,6 +535,14 @@ class OnlineDmp(DmpSystem):
 
 
 # -- online: goal and load as signals (issue 9) ---------------------------------------------------
+def _port_or_parameter(context, port, parameter) -> np.ndarray:
+    """The value of an input ``port`` when it is connected, else of the numeric ``parameter``
+    (index) that stands in for it."""
+    if port.HasValue(context):
+        return port.Eval(context)
+    return context.get_numeric_parameter(parameter).get_value()
+
+
 def _memo_by_value(memo: list, key: np.ndarray, compute):
     """``compute()`` unless ``key`` equals the last key (inputs change rarely: skip the work).
     Keys compare by their bytes (float64 arrays: equal bytes, equal values; a NaN key is never
@@ -724,11 +721,8 @@ class MixingCoefficients(LeafSystem):
         return hats
 
     def _calc_coefficients(self, context, output):
-        p = context.get_numeric_parameter
-        goal = self.goal_input.Eval(context) if self.goal_input.HasValue(context) \
-            else p(self.goal_parameter).get_value()
-        load = self.load_input.Eval(context) if self.load_input.HasValue(context) \
-            else p(self.load_parameter).get_value()
+        goal = _port_or_parameter(context, self.goal_input, self.goal_parameter)
+        load = _port_or_parameter(context, self.load_input, self.load_parameter)
         def compute():
             if not np.all(np.isfinite(load)):
                 raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
@@ -936,12 +930,13 @@ class LoadEstimator(Diagram):
     numbers are those of a single system updating at the period's instant (the latched sample
     is that instant's, and a consumer at the next tick sees the same estimate); only a reader
     between ticks (t_k < t <= t_k + h / 2) would see the previous estimate. For a continuous
-    gear (``hold_step_s=None``) the estimator samples its inputs at the period itself. **An external force is
-    indistinguishable from load** in this equation: a push during the hold would be learnt as
-    a heavier load, the mixing would raise f2 and the joint would look 1.2-2.4x stiffer than
-    its spring (measured, planar2). The online Diagram therefore stops at the movement's end T
-    by default (``OnlineOptions.freeze_load_estimate_at_T``); a push before T is still taken
-    for load.
+    gear (``hold_step_s=None``) the estimator samples its inputs at the period itself.
+
+    **An external force is indistinguishable from load** in this equation: a push during the
+    hold would be learnt as a heavier load, the mixing would raise f2 and the joint would look
+    1.2-2.4x stiffer than its spring (measured, planar2). The online Diagram therefore stops
+    at the movement's end T by default (``OnlineOptions.freeze_load_estimate_at_T``); a push
+    before T is still taken for load.
     """
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
@@ -983,13 +978,10 @@ class LoadEstimator(Diagram):
         self.estimator.set_prior(self.GetMutableSubsystemContext(self.estimator, context),
                                  prior_kg, prior_variance_kg2)
 
-    def prior(self, context) -> np.ndarray:
-        """The prior mean (kg, per arm) in this system's ``context``."""
-        return self.estimator.prior(self.GetSubsystemContext(self.estimator, context))
-
 
 class _LoadEstimatorCore(LeafSystem):
-    """The estimator proper of :class:`LoadEstimator` (its docstring has the method)."""
+    """The estimator proper of :class:`LoadEstimator` (its docstring has the method; it checks
+    the arguments before building this)."""
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
@@ -1000,9 +992,8 @@ class _LoadEstimatorCore(LeafSystem):
         self.until_s = np.inf if until_s is None else float(until_s)
         n, B = arm.n_joints, self.n_arms
         N = n * B
-        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
-        self.default_prior = (np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy(),
-                              np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy())
+        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2, B)
+        self.default_prior = (prior, prior_var)  # per arm, as constructed
         # the estimator's own model of the bank (a controller's model: never the simulated one)
         plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
@@ -1013,23 +1004,19 @@ class _LoadEstimatorCore(LeafSystem):
         self._constant_part0 = self._probe_constant_part0()
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
 
-        self.prior_parameter = self.DeclareNumericParameter(
-            BasicVector(np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy()))
-        self.prior_variance_parameter = self.DeclareNumericParameter(
-            BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
+        self.prior_parameter = self.DeclareNumericParameter(BasicVector(prior))
+        self.prior_variance_parameter = self.DeclareNumericParameter(BasicVector(prior_var))
         self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
         self._prior_terms = self.DeclareCacheEntry(
             "prior mean, prior information and sigma^2",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_prior_terms),
             prerequisites_of_calc={self.all_parameters_ticket()})
-        _check_drive_index(self.drive_index, N)
         self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
         if self.hold_step_s is None:  # a continuous gear: sample the inputs at the period
             self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
             self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
             offset = 0.0
         else:  # a discrete plant: the SpringImpulse's latch, half a step after each sample
-            _steps_per_period(self.period_s, self.hold_step_s)
             self.latch_input = self.DeclareVectorInputPort("latch", 2 + 5 * N)
             offset = 0.5 * self.hold_step_s
         # state: [count of samples, A (B), b (B), and at the last sample: delta, theta, theta
@@ -1191,9 +1178,6 @@ class _LoadEstimatorCore(LeafSystem):
     def _calc_variance(self, context, output):
         output.SetFromVector(context.get_discrete_state(0).get_value()[-self.n_arms:])
 
-    def prior(self, context) -> np.ndarray:
-        return context.get_numeric_parameter(self.prior_parameter).get_value().copy()
-
 
 # -- self-calibration: identify m, k, c; correct the feed-forward (issue 13) ----------------------
 class PlantIdentifier(LeafSystem):
@@ -1242,19 +1226,16 @@ class PlantIdentifier(LeafSystem):
         n, B = arm.n_joints, self.n_arms
         N = n * B
         self.n_params = P = 1 + 2 * n
-        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2)
-        self.default_prior = (np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy(),
-                              np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy())
+        prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2, B)
+        self.default_prior = (prior, prior_var)  # per arm, as constructed
         plant, self._order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
         self._plant = plant
         self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
         self._k0 = np.asarray(arm.stiffness, dtype=float)
         self._c0 = np.asarray(arm.damping, dtype=float)
         self.k_rel_std, self.c_rel_std = float(k_rel_std), float(c_rel_std)
-        self.prior_parameter = self.DeclareNumericParameter(
-            BasicVector(np.broadcast_to(np.asarray(prior, dtype=float), (B,)).copy()))
-        self.prior_variance_parameter = self.DeclareNumericParameter(
-            BasicVector(np.broadcast_to(np.asarray(prior_var, dtype=float), (B,)).copy()))
+        self.prior_parameter = self.DeclareNumericParameter(BasicVector(prior))
+        self.prior_variance_parameter = self.DeclareNumericParameter(BasicVector(prior_var))
         self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
         self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
         self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
@@ -1291,10 +1272,6 @@ class PlantIdentifier(LeafSystem):
         self.damping_output = self.DeclareVectorOutputPort(
             "damping", N, lambda c, o: o.SetFromVector(self._x(c)[:, 1 + n:].ravel()),
             prerequisites_of_calc=deps)
-
-    def prior(self, context) -> np.ndarray:
-        """The load prior's mean (kg, per arm) in ``context``."""
-        return context.get_numeric_parameter(self.prior_parameter).get_value().copy()
 
     def set_prior(self, context, prior_kg, prior_variance_kg2=None) -> None:
         B = self.n_arms
@@ -1757,13 +1734,14 @@ class StepTorque(LeafSystem):
             prerequisites_of_calc={self.time_ticket()})
 
 
-def _load_prior(arm, prior_kg, prior_variance_kg2):
-    """(mean, variance) of a load prior: by default the middle of the trained loads, with the
-    half-range as its standard deviation."""
+def _load_prior(arm, prior_kg, prior_variance_kg2, n_arms: int):
+    """(mean, variance) of a load prior per arm, (n_arms,) each: by default the middle of the
+    trained loads, with the half-range as its standard deviation."""
     loads = arm.grid.loads_kg
     prior = 0.5 * (loads[0] + loads[-1]) if prior_kg is None else prior_kg
     var = (0.5 * (loads[-1] - loads[0])) ** 2 if prior_variance_kg2 is None else prior_variance_kg2
-    return prior, var
+    return tuple(np.broadcast_to(np.asarray(v, dtype=float), (n_arms,)).copy()
+                 for v in (prior, var))
 
 
 def _bank_terms(plant, order, blocks, ctx, theta, theta_dot):
