@@ -17,7 +17,7 @@ best of each engine the output has, per round, the estimator's time over today's
 round, and their median.
 
     .venv/bin/python docs/online/measure_throughput.py [ROUNDS] > docs/online/throughput.json
-    (run twice; the second run's output is docs/online/throughput_repeat.json)
+    (repeat it: single rounds vary with the machine)
 """
 import json
 import sys
