@@ -207,13 +207,27 @@ def frame_camera(meshcat: Meshcat, arm, points_world, *, margin: float = 0.12,
         meshcat.SetCameraPose(centre + distance * direction, centre)
 
 
-def export_html(meshcat: Meshcat, path) -> Path:
+def export_html(meshcat: Meshcat, path, *, autoplay: bool = True) -> Path:
     """Drake's static export of the scene and its recording, written atomically.
 
     The file is standalone (three.js and the scene are inlined): it opens from file:// with
-    no server and replays the recording."""
+    no server. With ``autoplay`` (default) it replays the recording once and holds the last
+    frame; without, it opens on the last frame and plays from the page's animation controls
+    (a still for pictures: nothing moves, so a headless browser's screenshot of it does not
+    depend on how fast the page plays). The meshcat's own recording is left as it was."""
     path = Path(path)
-    atomic_write_text(path, meshcat.StaticHtml())
+    recording = meshcat.get_mutable_recording()
+    was = recording.autoplay()
+    if autoplay == was:
+        atomic_write_text(path, meshcat.StaticHtml())
+        return path
+    recording.set_autoplay(autoplay)
+    meshcat.PublishRecording()
+    try:
+        atomic_write_text(path, meshcat.StaticHtml())
+    finally:
+        recording.set_autoplay(was)
+        meshcat.PublishRecording()
     return path
 
 

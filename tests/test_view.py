@@ -1,11 +1,14 @@
 """The Meshcat view: a dressed recording, exported as standalone HTML, rendered by a browser.
 
-The browser test opens the exported file (file://, no server) in headless Chromium (Debian
-package ``chromium``) and counts the arm's own colours in the screenshot, so a blank page, an
-empty scene or a camera that misses the arm fails. Without /usr/bin/chromium it is skipped.
+The browser test opens an exported file (file://, no server; the still, which opens on the
+recording's last frame) in headless Chromium (Debian package ``chromium``) and counts the arm's
+own colours in the screenshot, so a blank page, an empty scene or a camera that misses the arm
+fails. Without /usr/bin/chromium it is skipped.
 """
 
+import base64
 import io
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -26,12 +29,22 @@ GOAL_M, LOAD_KG = np.array([0.437, -0.018]), 0.52
 def recorded(tmp_path_factory):
     meshcat = new_meshcat()
     rollout = record_rollout(meshcat, ARM, load_weights(None, ARM), GOAL_M, LOAD_KG)
-    html = export_html(meshcat, tmp_path_factory.mktemp("view") / "rollout.html")
-    return meshcat, rollout, html
+    folder = tmp_path_factory.mktemp("view")
+    html = export_html(meshcat, folder / "rollout.html")
+    still = export_html(meshcat, folder / "still.html", autoplay=False)
+    return meshcat, rollout, html, still
+
+
+def _animation_options(html: Path) -> list:
+    """The ``play`` flag of every set_animation command inlined in an export (msgpack in
+    base64 data URLs): msgpack writes the key as 0xa4 'play' and true / false as 0xc3 / 0xc2."""
+    blobs = [base64.b64decode(b) for b in re.findall(
+        r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html.read_text())]
+    return [b"\xa4play\xc3" in b for b in blobs if b"set_animation" in b]
 
 
 def test_recording_reaches_the_goal_and_the_scene_is_tidy(recorded):
-    meshcat, rollout, html = recorded
+    meshcat, rollout, _, _ = recorded
     # a single 10 ms run (the engine's finer half): well within the 2 mm target
     assert rollout.error_m < 1e-3 and rollout.hold_error_m < 1e-3
     assert rollout.log.t[-1] == pytest.approx(3.0)
@@ -45,12 +58,17 @@ def test_recording_reaches_the_goal_and_the_scene_is_tidy(recorded):
 
 
 def test_export_is_one_standalone_file(recorded):
-    _, _, html = recorded
+    meshcat, _, html, still = recorded
     text = html.read_text()
     assert text.lstrip().lower().startswith("<!doctype html") or text.lstrip().startswith("<html")
     assert "set_animation" in text or "animation" in text  # the recording is in the file
     assert "<script src=\"http" not in text  # nothing fetched from a server
     assert not list(html.parent.glob(".*.tmp"))  # written atomically, no temp left behind
+    # the default export plays its recording, the still opens on the last frame, and making
+    # the still leaves the meshcat's recording as it was
+    assert _animation_options(html) == [True] and _animation_options(still) == [False]
+    assert meshcat.get_mutable_recording().autoplay()
+    assert len(still.read_text()) == pytest.approx(len(html.read_text()), abs=8)
 
 
 def test_serve_for_names_the_local_url():
@@ -63,26 +81,35 @@ def test_serve_for_names_the_local_url():
 
 
 def screenshot(html: Path, png: Path, tmp_path: Path, attempts: int = 3) -> np.ndarray:
-    """Headless Chromium screenshot of ``html`` (900 x 700); retried: it rarely writes none."""
+    """Headless Chromium screenshot of ``html`` (900 x 700), retried; a failure says why.
+
+    ``--disable-dev-shm-usage``: a container's small /dev/shm crashes Chromium (Debian's
+    launcher tests for that, but its test breaks where findmnt prints two lines);
+    ``--enable-unsafe-swiftshader``: the software WebGL these machines need, asked for
+    explicitly (Chromium deprecates falling back to it)."""
     from PIL import Image
+    tried = []
     for attempt in range(attempts):
         profile = tmp_path / f"profile{attempt}"
         png.unlink(missing_ok=True)
         try:
-            subprocess.run([str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
-                            "--disable-quic", "--no-first-run", "--disable-background-networking",
-                            "--disable-component-update", "--disable-sync",
-                            f"--user-data-dir={profile}", f"--screenshot={png}",
-                            "--window-size=900,700", "--virtual-time-budget=6000",
-                            html.resolve().as_uri()],
-                           capture_output=True, timeout=60, check=False)
+            run = subprocess.run(
+                [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
+                 "--disable-dev-shm-usage", "--enable-unsafe-swiftshader",
+                 "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync",
+                 f"--user-data-dir={profile}", f"--screenshot={png}",
+                 "--window-size=900,700", "--virtual-time-budget=3000", html.resolve().as_uri()],
+                capture_output=True, text=True, timeout=120, check=False)
+            outcome = f"exit {run.returncode}: {run.stderr.strip()[-300:]}"
         except subprocess.TimeoutExpired:
-            continue
+            outcome = "timed out after 120 s"
         finally:
             shutil.rmtree(profile, ignore_errors=True)
-        if png.exists() and png.stat().st_size > 0:
+        if png.exists() and png.stat().st_size > 0:  # written, even if Chromium then hung
             return np.asarray(Image.open(png).convert("RGB")).astype(int)
-    pytest.fail(f"chromium wrote no screenshot in {attempts} attempts")
+        tried.append(outcome)
+    pytest.fail(f"chromium wrote no screenshot in {attempts} attempts: {tried}")
 
 
 def colour_masks(img: np.ndarray) -> dict:
@@ -97,8 +124,12 @@ def colour_masks(img: np.ndarray) -> dict:
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs headless Chromium at /usr/bin/chromium "
                     "(Debian package 'chromium')")
 def test_browser_renders_the_arm_upright_and_framed(recorded, tmp_path):
-    _, _, html = recorded
-    img = screenshot(html, tmp_path / "meshcat.png", tmp_path)
+    # the still: the recording's last frame, with nothing playing, so the picture does not
+    # depend on how fast a loaded machine plays the page (the autoplaying file hung Chromium's
+    # virtual-time screenshot in 5 of 18 runs here, and 3 of 3 in one CI run; the still in
+    # none of 28)
+    still = recorded[3]
+    img = screenshot(still, tmp_path / "meshcat.png", tmp_path)
     assert img.shape == (700, 900, 3)
     masks = colour_masks(img)
     counts = {k: int(m.sum()) for k, m in masks.items()}
