@@ -44,7 +44,14 @@ def run_naive(batch, config, arm) -> tuple[np.ndarray, float]:
 
 
 def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
-          weights_path=None, executor=None) -> dict:
+          weights_path=None, executor=None, rounds: int = 3) -> dict:
+    """Throughput of the naive way and of the engines, in one run (see ``dmp-drake bench``).
+
+    The three engines are timed ``rounds`` times, interleaved (engine, in-loop, estimator,
+    then again), so a drift of the machine's speed reaches all three alike: the rates are the
+    best round of each, and each round's own ratios are recorded beside them."""
+    if isinstance(rounds, bool) or int(rounds) != rounds or rounds < 1:
+        raise ValueError(f"rounds must be a whole number >= 1, got {rounds}")
     from .engine import ParallelEngine
     from .weights import display_path, load_weights
     weights = load_weights(weights_path, arm)
@@ -56,7 +63,7 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
     # the engine and, on the same candidates and workers, the engine with the DMP systems in
     # the loop (open_loop=False: CanonicalSystem -> DmpSystem -> Mixer instead of the
     # GearTable) and the online engine with the load hidden (f2 mixed inside the Diagram from
-    # a LoadEstimator's estimate, issue 9), each timed twice, interleaved, best of the two
+    # a LoadEstimator's estimate, issue 9), each timed ``rounds`` times, interleaved
     from .diagram import OnlineOptions
     from .engine import Batch
     kw = dict(arm=arm, config=config, hold_s=0.0)
@@ -68,17 +75,16 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
         same = engine.run(naive_batch)
         for e, b in ((engine, big), (loop, big), (est, hidden)):  # warm workers, build banks
             e.run(b.take(slice(0, e.bank_size * e.workers)))
-        engine_s = loop_s = est_s = np.inf
-        for _ in range(2):
+        times = np.empty((int(rounds), 3))  # seconds: engine, in the loop, estimator
+        for i in range(int(rounds)):
             t0 = time.perf_counter()
             out = engine.run(big)
-            engine_s = min(engine_s, time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            t1 = time.perf_counter()
             in_loop = loop.run(big)
-            loop_s = min(loop_s, time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            t2 = time.perf_counter()
             estimated = est.run(hidden)
-            est_s = min(est_s, time.perf_counter() - t0)
+            times[i] = t1 - t0, t2 - t1, time.perf_counter() - t2
+        engine_s, loop_s, est_s = times.min(axis=0)
         workers_used = engine.workers
         bank = engine.bank_size
         step = engine.local.time_step
@@ -97,6 +103,11 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
         # issue 9's measure: the load hidden, time per rollout over the DMP-in-the-loop engine's
         engine_online_estimator_rollouts_per_s=est_rate,
         online_estimator_time_ratio=loop_rate / est_rate,
+        rounds=int(rounds),
+        # each round's estimator / in-loop and in-loop / GearTable time, and their medians
+        online_estimator_time_ratio_per_round=(times[:, 2] / times[:, 1]).tolist(),
+        online_estimator_time_ratio_median=float(np.median(times[:, 2] / times[:, 1])),
+        open_loop_speedup_per_round=(times[:, 1] / times[:, 0]).tolist(),
         online_estimator_max_error_m=float(np.max(estimated.error_m)),
         online_estimator_max_load_error_kg=float(np.max(np.abs(
             estimated.load_estimate_kg - big.loads_kg))),

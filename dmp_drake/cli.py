@@ -259,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="rollouts for the engine")
     be.add_argument("--seed", type=_bounded_int(0, MAX_SEED), default=0,
                     help="seed of the random goals and loads")
+    be.add_argument("--rounds", type=_bounded_int(1, 20), default=3,
+                    help="timed rounds of the engines, interleaved (best of them, and each "
+                         "round's ratios)")
     _add_weights(be)
     be.add_argument("--training", action="store_true",
                     help="instead: training against the engine on the same rollouts (the "
@@ -609,7 +612,8 @@ def cmd_bench(args) -> int:
     executor, workers, close = _executor(args)
     try:
         r = bench(load_model(args.model), n_naive=args.naive, n_engine=args.engine,
-                  workers=workers, executor=executor, seed=args.seed, weights_path=args.weights)
+                  workers=workers, executor=executor, seed=args.seed, weights_path=args.weights,
+                  rounds=args.rounds)
     finally:
         close()
     if args.json:
@@ -632,8 +636,10 @@ def cmd_bench(args) -> int:
               f"{'ok' if r['agree'] else 'FAILED'})")
         print(f"GearTable engine / DMP systems in the loop: {r['open_loop_speedup']:.2f}x, "
               f"terminal positions differ by {r['open_loop_max_difference_m']:.1g} m")
+        per_round = " / ".join(f"{v:.2f}" for v in r["online_estimator_time_ratio_per_round"])
         print(f"online estimator: {r['online_estimator_time_ratio']:.2f}x the time of the DMP "
-              f"systems in the loop (issue 9's target <= 1.5x); max error at T "
+              f"systems in the loop (issue 9's target <= 1.5x; rounds {per_round}, median "
+              f"{r['online_estimator_time_ratio_median']:.2f}x); max error at T "
               f"{1e3 * r['online_estimator_max_error_m']:.3f} mm, load estimate within "
               f"{r['online_estimator_max_load_error_kg']:.4f} kg")
     return 0 if r["agree"] else 1

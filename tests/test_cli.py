@@ -87,7 +87,8 @@ def test_train_command_writes_weights_with_its_metadata(tmp_path):
 
 
 def test_bench_json_reports_both_ways_and_their_agreement():
-    p = run("bench", "--json", "--naive", "2", "--engine", "100", "--workers", "1")
+    p = run("bench", "--json", "--naive", "2", "--engine", "100", "--workers", "1",
+            "--rounds", "2")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     for key in ("naive_rollouts_per_s", "engine_rollouts_per_s", "ratio", "max_abs_difference_m",
@@ -104,6 +105,10 @@ def test_bench_json_reports_both_ways_and_their_agreement():
     assert r["online_estimator_max_load_error_kg"] <= 0.01
     assert r["online_estimator_time_ratio"] == pytest.approx(
         r["engine_dmp_in_loop_rollouts_per_s"] / r["engine_online_estimator_rollouts_per_s"])
+    # two interleaved rounds: each round's ratio, and the median between their extremes
+    per_round = r["online_estimator_time_ratio_per_round"]
+    assert r["rounds"] == 2 and len(per_round) == 2 and len(r["open_loop_speedup_per_round"]) == 2
+    assert min(per_round) <= r["online_estimator_time_ratio_median"] <= max(per_round)
 
 
 def test_train_with_cmaes_and_an_f1_from_a_demonstration(tmp_path):
