@@ -182,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--html", metavar="FILE",
                     help="write the Meshcat recording as a standalone HTML file (opens without "
                          "a server)")
+    ev.add_argument("--still", action="store_true",
+                    help="with --html: the file opens on the last frame instead of playing "
+                         "(play it from the page's animation controls)")
 
     tr = sub.add_parser("train", help="learn f1 and the f2 grid with PI2", formatter_class=fmt)
     _add_model(tr)
@@ -321,6 +324,8 @@ def cmd_evaluate(args) -> int:
     arm.inverse_kinematics(goal)  # unreachable or past a limit: a clear error
     if args.meshcat_seconds is not None and not args.meshcat:
         raise UsageError("--meshcat-seconds only applies with --meshcat")
+    if args.still and not args.html:
+        raise UsageError("--still only applies with --html")
     if args.seed != 0 and not args.encoder_noise:
         raise UsageError("--seed (of the encoder noise) only applies with --encoder-noise")
     for path in (args.plot, args.html):
@@ -373,7 +378,7 @@ def cmd_evaluate(args) -> int:
         record_rollout(meshcat, arm, weights, goal, args.load, hold_s=args.hold,
                        f2=not args.no_f2)
         if args.html:
-            export_html(meshcat, args.html)
+            export_html(meshcat, args.html, autoplay=not args.still)
             result["html"] = args.html
         if args.meshcat:
             result["meshcat_url"] = meshcat.web_url()

@@ -144,3 +144,18 @@ def test_browser_renders_the_arm_upright_and_framed(recorded, tmp_path):
     assert l1_r.mean() > load_r.mean() + 30 and l1_c.mean() < load_c.mean() - 100
     # a blank or empty page has none of these colours
     assert not any(m.any() for m in colour_masks(np.full_like(img, 240)).values())
+
+
+def test_cli_html_still_and_its_misuse(tmp_path):
+    import json
+    import sys
+    html = tmp_path / "still.html"
+    cmd = [sys.executable, "-m", "dmp_drake", "evaluate", "--goal", "0.437", "-0.018",
+           "--load", "0.52", "--json"]
+    p = subprocess.run(cmd + ["--html", str(html), "--still"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["html"] == str(html)
+    assert _animation_options(html) == [False]
+    bad = subprocess.run(cmd + ["--still"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].endswith(
+        "--still only applies with --html"), bad.stderr
