@@ -47,9 +47,10 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
           weights_path=None, executor=None, rounds: int = 3) -> dict:
     """Throughput of the naive way and of the engines, in one run (see ``dmp-drake bench``).
 
-    The three engines are timed ``rounds`` times, interleaved (engine, in-loop, estimator,
-    then again), so a drift of the machine's speed reaches all three alike: the rates are the
-    best round of each, and each round's own ratios are recorded beside them."""
+    The three engines are timed ``rounds`` times, interleaved (engine, in-loop, estimator;
+    each round starting one engine later), so a drift of the machine's speed reaches all three
+    alike: the rates are the best round of each, and each round's own ratios are recorded
+    beside them."""
     if isinstance(rounds, bool) or int(rounds) != rounds or rounds < 1:
         raise ValueError(f"rounds must be a whole number >= 1, got {rounds}")
     from .engine import ParallelEngine
@@ -76,14 +77,14 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
         for e, b in ((engine, big), (loop, big), (est, hidden)):  # warm workers, build banks
             e.run(b.take(slice(0, e.bank_size * e.workers)))
         times = np.empty((int(rounds), 3))  # seconds: engine, in the loop, estimator
+        jobs = ((engine, big), (loop, big), (est, hidden))
+        outcomes = [None] * 3
         for i in range(int(rounds)):
-            t0 = time.perf_counter()
-            out = engine.run(big)
-            t1 = time.perf_counter()
-            in_loop = loop.run(big)
-            t2 = time.perf_counter()
-            estimated = est.run(hidden)
-            times[i] = t1 - t0, t2 - t1, time.perf_counter() - t2
+            for j in np.roll(np.arange(3), -i):  # each round starts one engine later
+                t0 = time.perf_counter()
+                outcomes[j] = jobs[j][0].run(jobs[j][1])
+                times[i, j] = time.perf_counter() - t0
+        out, in_loop, estimated = outcomes
         engine_s, loop_s, est_s = times.min(axis=0)
         workers_used = engine.workers
         bank = engine.bank_size
