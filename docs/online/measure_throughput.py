@@ -25,19 +25,13 @@ import time
 
 import numpy as np
 
-from dmp_drake.arm import load_model
-from dmp_drake.engine import Batch, ParallelEngine
-from dmp_drake.evaluation import EVAL_LOADS_KG, evaluation_grid, mixture_batch
-from dmp_drake.online import _options, _seeds
-from dmp_drake.weights import load_weights
+from dmp_drake.engine import ParallelEngine
+from dmp_drake.evaluation import mixture_batch
+from dmp_drake.online import _options
+from workload import evaluation_workload
 
-arm = load_model("planar2")
-w = load_weights(None, arm)
-grid = evaluation_grid(w, 0.010, EVAL_LOADS_KG)
+arm, w, grid, online, kw = evaluation_workload()
 n = len(grid)
-online = Batch(grid.goals_m, grid.loads_kg, w.f1, np.zeros((n,) + w.f2.shape[1:]),
-               seeds=_seeds(0, n))
-kw = dict(workers=2, arm=arm, config=w.config, hold_s=1.0)
 o_mix = _options(w, unknown_load=False, encoder_noise_rad=0.0, extrapolate=False)
 o_est = _options(w, unknown_load=True, encoder_noise_rad=0.0, extrapolate=False)
 runs = {
