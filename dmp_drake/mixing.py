@@ -83,7 +83,12 @@ class NodeGrid:
 
     def contains(self, goal_m, load_kg: float, tol: float = 1e-9) -> bool:
         query = [*np.asarray(goal_m, dtype=float).ravel(), float(load_kg)]
-        return all(a[0] - tol <= v <= a[-1] + tol for v, a in zip(query, self.axes))
+        return bool(self._inside(np.array([query]), tol)[0])
+
+    def _inside(self, queries: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """(B,) bool: which rows of ``queries`` (B, d + 1) = [goal, load] lie in the grid."""
+        return np.all([(a[0] - tol <= v) & (v <= a[-1] + tol)
+                       for v, a in zip(queries.T, self.axes)], axis=0)
 
     def describe(self) -> str:
         parts = [f"{n} in [{a[0]}, {a[-1]}] m" for n, a in zip(_AXIS_NAMES, self.goal_axes)]
@@ -115,9 +120,7 @@ class NodeGrid:
         finite = np.isfinite(q).all(axis=1)
         if not finite.all():
             raise ValueError(f"mixing query must be finite, got {q[np.argmin(finite)].tolist()}")
-        tol = 1e-9
-        inside = np.all([(a[0] - tol <= v) & (v <= a[-1] + tol)
-                         for v, a in zip(q.T, self.axes)], axis=0)
+        inside = self._inside(q)
         if not extrapolate and not inside.all():
             row = q[np.argmin(inside)]
             raise OutsideGridError(

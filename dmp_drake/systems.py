@@ -801,6 +801,15 @@ def _steps_per_period(period_s: float, hold_step_s: float) -> int:
     return int(round(r))
 
 
+def _arm_major(drive, drive_index, N: int):
+    """(theta, dtheta/dt), N each in arm-major order, from a drive state [theta, dtheta/dt]
+    in a plant's order (``drive_index``: the plant index of each arm-major joint; None: the
+    same order)."""
+    if drive_index is None:
+        return drive[:N], drive[N:]
+    return drive[drive_index], drive[N + drive_index]
+
+
 def _check_drive_index(drive_index, N: int) -> None:
     if drive_index is not None and sorted(np.asarray(drive_index).tolist()) != list(range(N)):
         raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
@@ -849,14 +858,10 @@ class SpringImpulse(LeafSystem):
         if t > self.until_s + 1e-9:
             return
         N = self.N
-        count = int(round(context.get_discrete_state(0).GetAtIndex(0)))
-        gear = self.gear_input.Eval(context)
-        drive = self.drive_input.Eval(context)
-        if self.drive_index is None:
-            theta, theta_dot = drive[:N], drive[N:]
-        else:
-            theta, theta_dot = drive[self.drive_index], drive[N + self.drive_index]
         state = discrete_state.get_mutable_vector(0).get_mutable_value()
+        count = int(round(state[0]))
+        gear = self.gear_input.Eval(context)
+        theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
         state[0] = count + 1
         running = state[1:1 + N]
         if count % self._r:  # between samples
@@ -1071,10 +1076,7 @@ class _LoadEstimatorCore(LeafSystem):
         """delta = q - theta, theta, dtheta/dt, dq/dt at the current inputs."""
         N = self.arm.n_joints * self.n_arms
         gear = self.gear_input.Eval(context)
-        drive = self.drive_input.Eval(context)
-        if self.drive_index is not None:
-            drive = np.concatenate([drive[self.drive_index], drive[N + self.drive_index]])
-        theta, theta_dot = drive[:N], drive[N:]
+        theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
         delta = gear[:N] - theta
         return delta, theta, theta_dot, gear[N:]
 
@@ -1602,10 +1604,8 @@ class GoalChangeFeedforward(LeafSystem):
             load = self._load(context)
             k, c = self._springs(context)
             if start.any():
-                drive = self.drive_input.Eval(context)
-                if self.drive_index is not None:
-                    drive = np.concatenate([drive[self.drive_index], drive[N + self.drive_index]])
-                theta, theta_dot = drive[:N], drive[N:]
+                theta, theta_dot = _arm_major(self.drive_input.Eval(context),
+                                              self.drive_index, N)
                 fresh = np.repeat(start, n)
                 # where the gear is now: the DMP's, or the running plan's after an earlier change
                 planned = np.repeat(was, n)

@@ -218,16 +218,15 @@ def export_html(meshcat: Meshcat, path, *, autoplay: bool = True) -> Path:
     path = Path(path)
     recording = meshcat.get_mutable_recording()
     was = recording.autoplay()
-    if autoplay == was:
-        atomic_write_text(path, meshcat.StaticHtml())
-        return path
-    recording.set_autoplay(autoplay)
-    meshcat.PublishRecording()
+    if autoplay != was:
+        recording.set_autoplay(autoplay)
+        meshcat.PublishRecording()
     try:
         atomic_write_text(path, meshcat.StaticHtml())
     finally:
-        recording.set_autoplay(was)
-        meshcat.PublishRecording()
+        if autoplay != was:  # leave the meshcat's recording as it was
+            recording.set_autoplay(was)
+            meshcat.PublishRecording()
     return path
 
 

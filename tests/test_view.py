@@ -126,8 +126,8 @@ def colour_masks(img: np.ndarray) -> dict:
 def test_browser_renders_the_arm_upright_and_framed(recorded, tmp_path):
     # the still: the recording's last frame, with nothing playing, so the picture does not
     # depend on how fast a loaded machine plays the page (the autoplaying file hung Chromium's
-    # virtual-time screenshot in 5 of 18 runs here, and 3 of 3 in one CI run; the still in
-    # none of 28)
+    # virtual-time screenshot in 5 of 24 runs here, and 3 of 3 in one CI run; the still in
+    # none of 30)
     still = recorded[3]
     img = screenshot(still, tmp_path / "meshcat.png", tmp_path)
     assert img.shape == (700, 900, 3)
