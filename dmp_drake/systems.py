@@ -674,7 +674,6 @@ class MixingCoefficients(LeafSystem):
         load_kg = np.full(self.n_arms, 0.5 * (loads[0] + loads[-1])) if load_kg is None \
             else np.broadcast_to(np.asarray(load_kg, dtype=float), (self.n_arms,))
         self._loads = loads
-        self._unit = np.eye(loads.size)
         self._goal_memo = [None, None]
         self._memo = [None, None]
         goal = np.asarray(goal_m, dtype=float).ravel()
@@ -689,33 +688,39 @@ class MixingCoefficients(LeafSystem):
                                    self.all_parameters_ticket()})
 
     def _goal_part(self, goal: np.ndarray) -> np.ndarray:
-        """(n_arms, L, K): b(goal_i, m_j) for every load node m_j."""
+        """(n_arms, G): the goal weights of eq. (8) per arm, one per goal node (the
+        coefficients at the first load node, ``NodeGrid.coefficients``, whose load axis is
+        the fastest in the node order)."""
         def compute():
             d = self.grid.goal_dims
             if goal.size != d * self.n_arms:
                 raise ValueError(f"goal_m must have {d * self.n_arms} numbers, got {goal.size}")
-            # b(g, m_0) is the goal weights times e_0 on the load axis (the fastest in the node
-            # order); b(g, m_j) moves them to load node j
             L = self._loads.size
             b0 = self.grid.coefficients_many(goal.reshape(self.n_arms, d), self._loads[0],
                                              extrapolate=self.extrapolate)
-            b0 = b0.reshape(self.n_arms, -1, L)[:, :, 0]  # the goal weights per arm
-            out = np.zeros((self.n_arms, L, self.grid.n_nodes))
-            for j in range(L):
-                out.reshape(self.n_arms, L, -1, L)[:, j, :, j] = b0
-            return out
+            return np.ascontiguousarray(b0.reshape(self.n_arms, -1, L)[:, :, 0])
         return _memo_by_value(self._goal_memo, goal, compute)
 
     def load_hats(self, load_kg) -> np.ndarray:
         """(n_arms, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)."""
         a = self._loads
-        m = np.asarray(load_kg, dtype=float)
-        if self.clamp_load:  # np.interp holds the ends: hat_j(m) = interp(m, loads, e_j)
-            return np.column_stack([np.interp(m, a, e) for e in self._unit])
-        i = np.clip(np.searchsorted(a, m, side="right") - 1, 0, a.size - 2)
-        f = (m - a[i]) / (a[i + 1] - a[i])
-        hats = np.zeros((m.size, a.size))
+        m = np.asarray(load_kg, dtype=float).ravel()
+        L = a.size
+        i = np.clip(np.searchsorted(a, m, side="right") - 1, 0, L - 2)
         rows = np.arange(m.size)
+        hats = np.zeros((m.size, L))
+        if self.clamp_load:
+            # np.interp(m, loads, e_j) for every j at once, to the bit: inside a segment its
+            # slope (e_j[i+1] - e_j[i]) / (a[i+1] - a[i]) = -+1 / (a[i+1] - a[i]) times
+            # (m - a[i]) plus e_j[i]; the end nodes' values held outside (and at the last)
+            s = (m - a[i]) * (1.0 / (a[i + 1] - a[i]))
+            inner = (m > a[0]) & (m < a[-1])
+            hats[rows, i] = np.where(inner, 1.0 - s, 0.0)
+            hats[rows, i + 1] = np.where(inner, s, 0.0)
+            hats[m <= a[0], 0] = 1.0
+            hats[m >= a[-1], L - 1] = 1.0
+            return hats
+        f = (m - a[i]) / (a[i + 1] - a[i])
         hats[rows, i] = 1.0 - f
         hats[rows, i + 1] += f
         return hats
@@ -726,7 +731,9 @@ class MixingCoefficients(LeafSystem):
         def compute():
             if not np.all(np.isfinite(load)):
                 raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
-            return np.einsum("al,alk->ak", self.load_hats(load), self._goal_part(goal)).ravel()
+            # multilinear: b(g, m) at node (goal node, load node j) is the goal weight times
+            # hat_j(m) (the load axis is the fastest in the node order)
+            return (self._goal_part(goal)[:, :, None] * self.load_hats(load)[:, None, :]).ravel()
         # goal and load change rarely (a switch; the estimator's period): skip equal inputs
         output.SetFromVector(_memo_by_value(self._memo, (goal, load), compute))
 
@@ -1000,13 +1007,14 @@ class _LoadEstimatorCore(LeafSystem):
         prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2, B)
         self.default_prior = (prior, prior_var)  # per arm, as constructed
         # the estimator's own model of the bank (a controller's model: never the simulated one)
-        plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
-        self._plant = plant
-        self._order = order  # plant index of arm-major dof (None: the plant's own order)
+        self._bank = _ControllerBank(arm, B)
+        self._ctx1, self._ctx0 = self._bank.ctx1, self._bank.ctx0
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
-        self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
         self._constant_part0 = self._probe_constant_part0()
+        self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
+        if self._constant_part0 is not None:
+            self._integral0 = self._integral(self._constant_part0[1], self._constant_part0[1])
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
 
         self.prior_parameter = self.DeclareNumericParameter(BasicVector(prior))
@@ -1016,7 +1024,6 @@ class _LoadEstimatorCore(LeafSystem):
             "prior mean, prior information and sigma^2",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_prior_terms),
             prerequisites_of_calc={self.all_parameters_ticket()})
-        self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
         if self.hold_step_s is None:  # a continuous gear: sample the inputs at the period
             self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
             self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
@@ -1056,7 +1063,7 @@ class _LoadEstimatorCore(LeafSystem):
     # -- model terms -------------------------------------------------------------------------
     def _terms(self, ctx, theta, theta_dot):
         """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
-        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
+        return self._bank.terms(ctx, theta, theta_dot)
 
     def _probe_constant_part0(self):
         """The load-free part (M0, c0 - g0) if it does not depend on the state, else None."""
@@ -1086,7 +1093,8 @@ class _LoadEstimatorCore(LeafSystem):
             M0, r0 = self._terms(self._ctx0, theta, theta_dot)
         else:
             M0, r0 = self._constant_part0
-        M1, r1 = M1 - M0, r1 - r0  # per kg
+        M1 -= M0  # per kg (the terms are fresh arrays)
+        r1 -= r0
         v = theta_dot.reshape(self.n_arms, -1, 1)
         return (M0 @ v).ravel(), (M1 @ v).ravel(), r0, r1, M0, M1
 
@@ -1139,7 +1147,6 @@ class _LoadEstimatorCore(LeafSystem):
             p01, p11, r01, r11, M01, M11 = new_terms
             B = self.n_arms
             v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
-            dM0v = ((M01 - M00) @ v_mean).ravel()
             dM1v = ((M11 - M10) @ v_mean).ravel()
             if self.hold_step_s is None:
                 # a continuous gear: int k (q - theta) dt by the trapezoid with its end-slope
@@ -1152,7 +1159,11 @@ class _LoadEstimatorCore(LeafSystem):
                 # over each step (summed exactly by the SpringImpulse); its damping
                 # -c dtheta/dt is implicit, so its impulse is exactly -c [theta]
                 spring = impulse - self._c * (theta - th0)
-            y = spring - (p01 - p00) + dM0v - self._integral(r00, r01)
+            if self._constant_part0 is None:
+                dM0v = ((M01 - M00) @ v_mean).ravel()
+                y = spring - (p01 - p00) + dM0v - self._integral(r00, r01)
+            else:  # dM0 = 0: only the constant int(c0 - g0) dt is left of the load-free part
+                y = spring - (p01 - p00) - self._integral0
             phi = (p11 - p10) - dM1v + self._integral(r10, r11)
             A += (phi * phi).reshape(B, -1).sum(axis=1)
             b += (phi * y).reshape(B, -1).sum(axis=1)
@@ -1230,9 +1241,8 @@ class PlantIdentifier(LeafSystem):
         self.n_params = P = 1 + 2 * n
         prior, prior_var = _load_prior(arm, prior_kg, prior_variance_kg2, B)
         self.default_prior = (prior, prior_var)  # per arm, as constructed
-        plant, self._order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
-        self._plant = plant
-        self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
+        self._bank = _ControllerBank(arm, B)
+        self._ctx1, self._ctx0 = self._bank.ctx1, self._bank.ctx0
         self._k0 = np.asarray(arm.stiffness, dtype=float)
         self._c0 = np.asarray(arm.damping, dtype=float)
         self.k_rel_std, self.c_rel_std = float(k_rel_std), float(c_rel_std)
@@ -1300,7 +1310,7 @@ class PlantIdentifier(LeafSystem):
 
     def _terms(self, ctx, theta, theta_dot):
         """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
-        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
+        return self._bank.terms(ctx, theta, theta_dot)
 
     def _model_terms(self, theta, theta_dot):
         M1, r1 = self._terms(self._ctx1, theta, theta_dot)
@@ -1478,11 +1488,10 @@ class GoalChangeFeedforward(LeafSystem):
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
         n, B = arm.n_joints, self.n_arms
         N = n * B
-        plant, order, self._ctx1, self._ctx0 = _controller_bank(arm, B)
-        self._plant, self._order = plant, order
+        self._bank = _ControllerBank(arm, B)
+        self._ctx1, self._ctx0 = self._bank.ctx1, self._bank.ctx0
         self._k = np.tile(np.asarray(arm.stiffness, dtype=float), B)
         self._c = np.tile(np.asarray(arm.damping, dtype=float), B)
-        self._blocks = (np.arange(N).reshape(B, n, 1), np.arange(N).reshape(B, 1, n))
         load = 0.5 * (arm.grid.loads_kg[0] + arm.grid.loads_kg[-1]) if load_kg is None else load_kg
         self.load_parameter = self.DeclareNumericParameter(
             BasicVector(np.broadcast_to(np.asarray(load, dtype=float), (B,)).copy()))
@@ -1538,7 +1547,7 @@ class GoalChangeFeedforward(LeafSystem):
 
     def _terms(self, ctx, theta, theta_dot):
         """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot)."""
-        return _bank_terms(self._plant, self._order, self._blocks, ctx, theta, theta_dot)
+        return self._bank.terms(ctx, theta, theta_dot)
 
     def dynamics(self, theta, theta_dot, load_kg):
         """(M (B, n, n), C - tau_g (N)) of every arm with its load."""
@@ -1744,38 +1753,77 @@ def _load_prior(arm, prior_kg, prior_variance_kg2, n_arms: int):
                  for v in (prior, var))
 
 
-def _bank_terms(plant, order, blocks, ctx, theta, theta_dot):
-    """(M blocks (B, n, n), C - tau_g (N)) of a controller bank (``_controller_bank``) in
-    arm-major order (``order``: the plant index of each arm-major dof, or None when that is
-    the plant's own order) at (theta, theta_dot)."""
-    if order is None:
-        plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
-        M = plant.CalcMassMatrix(ctx)
-        r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
-    else:
-        q, v = np.empty(theta.size), np.empty(theta.size)
-        q[order], v[order] = theta, theta_dot
-        plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
-        M = plant.CalcMassMatrix(ctx)[np.ix_(order, order)]
-        r = (plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))[order]
-    return M[blocks], r
-
-
-def _controller_bank(arm, n_arms: int):
+class _ControllerBank:
     """A bare plant of ``n_arms`` copies of ``arm`` (the controller's model, never the simulated
-    plant), the plant index of each arm-major joint, and two contexts with every load at 1 kg
-    and at 0 kg (the regressor is the difference)."""
-    from pydrake.multibody.plant import MultibodyPlant
-    from .arm import parse_copies_into
-    plant = MultibodyPlant(0.0)
-    instances = parse_copies_into(plant, arm.model_file,
-                                  [f"arm{i}" if n_arms > 1 else "" for i in range(n_arms)])
-    plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
-    plant.Finalize()
-    order = np.array([[plant.GetJointByName(nm, inst).position_start()
-                       for nm in arm.joint_names] for inst in instances]).ravel()
-    ctx1, ctx0 = plant.CreateDefaultContext(), plant.CreateDefaultContext()
-    for inst in instances:
-        plant.GetBodyByName(arm.load_body, inst).SetMass(ctx1, 1.0)
-        plant.GetBodyByName(arm.load_body, inst).SetMass(ctx0, 0.0)
-    return plant, None if np.array_equal(order, np.arange(order.size)) else order, ctx1, ctx0
+    plant) with two contexts, ``ctx1`` and ``ctx0``: every load at 1 kg and at 0 kg (the
+    regressors are their difference), and :meth:`terms`, the model terms in arm-major order.
+
+    ``order`` is the plant index of each arm-major dof (None when that is the plant's own
+    order). C - tau_g is Drake's ``CalcBiasTerm`` minus ``CalcGravityGeneralizedForces``, or --
+    the same numbers, one Drake call less -- ``CalcInverseDynamics`` at zero acceleration with
+    gravity as applied forces, when every body with mass in that context has its centre of
+    mass at its origin (point masses, e.g. the load): gravity is then m g at each body's
+    origin whatever the posture, so those forces are built once (``tests/test_online.py``
+    checks both ways agree)."""
+
+    def __init__(self, arm, n_arms: int):
+        from pydrake.multibody.plant import MultibodyPlant
+        from .arm import parse_copies_into
+        plant = MultibodyPlant(0.0)
+        instances = parse_copies_into(plant, arm.model_file,
+                                      [f"arm{i}" if n_arms > 1 else "" for i in range(n_arms)])
+        plant.mutable_gravity_field().set_gravity_vector(list(arm.gravity_vector))
+        plant.Finalize()
+        order = np.array([[plant.GetJointByName(nm, inst).position_start()
+                           for nm in arm.joint_names] for inst in instances]).ravel()
+        self.ctx1, self.ctx0 = plant.CreateDefaultContext(), plant.CreateDefaultContext()
+        for inst in instances:
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self.ctx1, 1.0)
+            plant.GetBodyByName(arm.load_body, inst).SetMass(self.ctx0, 0.0)
+        self.plant = plant
+        self.order = None if np.array_equal(order, np.arange(order.size)) else order
+        n, N = arm.n_joints, order.size
+        self.blocks = (np.arange(N).reshape(-1, n, 1), np.arange(N).reshape(-1, 1, n))
+        self._zero = np.zeros(plant.num_velocities())
+        self._gravity = [(c, self._constant_gravity(c)) for c in (self.ctx1, self.ctx0)]
+
+    def _constant_gravity(self, ctx):
+        """Gravity on every body as ``MultibodyForces``, or None if a body with mass has its
+        centre of mass away from its origin (its gravity torque about the origin would turn
+        with the body)."""
+        from pydrake.multibody.math import SpatialForce
+        from pydrake.multibody.tree import BodyIndex, MultibodyForces
+        plant = self.plant
+        forces = MultibodyForces(plant)
+        g = np.asarray(plant.gravity_field().gravity_vector(), dtype=float)
+        for i in range(1, plant.num_bodies()):
+            body = plant.get_body(BodyIndex(i))
+            m = body.get_mass(ctx)
+            if m == 0.0:
+                continue
+            if np.any(body.CalcCenterOfMassInBodyFrame(ctx) != 0.0):
+                return None
+            body.AddInForce(ctx, np.zeros(3), SpatialForce(np.zeros(3), m * g),
+                            plant.world_frame(), forces)
+        return forces
+
+    def terms(self, ctx, theta, theta_dot, *, general: bool = False):
+        """(M blocks (B, n, n), C - tau_g (N)) in arm-major order at (theta, theta_dot), in
+        ``ctx`` (``ctx1`` or ``ctx0``); ``general``: by bias term and gravity even where
+        constant gravity forces would do."""
+        plant, order = self.plant, self.order
+        if order is None:
+            plant.SetPositionsAndVelocities(ctx, np.concatenate([theta, theta_dot]))
+        else:
+            q, v = np.empty(theta.size), np.empty(theta.size)
+            q[order], v[order] = theta, theta_dot
+            plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
+        M = plant.CalcMassMatrix(ctx)
+        forces = None if general else next(f for c, f in self._gravity if c is ctx)
+        if forces is None:
+            r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
+        else:
+            r = plant.CalcInverseDynamics(ctx, self._zero, forces)
+        if order is not None:
+            M, r = M[np.ix_(order, order)], r[order]
+        return M[self.blocks], r

@@ -20,7 +20,7 @@ from dmp_drake.evaluation import mixture_batch
 from dmp_drake.mixing import OutsideGridError
 from dmp_drake.online import evaluate_unknown_load, run_online
 from dmp_drake.systems import (CanonicalSystem, DmpSystem, GoalChangeFeedforward, GoalIK,
-                               LoadEstimator, Mixer, MixingCoefficients)
+                               LoadEstimator, Mixer, MixingCoefficients, _ControllerBank)
 from dmp_drake.weights import load_weights
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,6 +157,19 @@ def test_coefficients_system_equals_the_grid(arm, weights):
     assert np.allclose(got, [g.coefficients(x, 0.6) for x in goals], atol=1e-15)
 
 
+def test_load_hats_are_np_interp_to_the_bit(weights):
+    """MixingCoefficients' load hats (one vectorised pass) are np.interp of each node's unit
+    vector, bit for bit, inside, at and beyond the nodes of a 2- and a 4-node load axis."""
+    for loads in (np.asarray(weights.grid.loads_kg), np.array([0.1, 0.25, 0.4, 0.7])):
+        sys_ = MixingCoefficients(weights.grid, n_arms=3)
+        sys_._loads = loads
+        rng = np.random.default_rng(5)
+        m = np.concatenate([rng.uniform(loads[0] - 0.2, loads[-1] + 0.2, 20000), loads,
+                            np.nextafter(loads, 0), np.nextafter(loads, 1)])
+        want = np.column_stack([np.interp(m, loads, e) for e in np.eye(loads.size)])
+        assert np.array_equal(sys_.load_hats(m).view(np.int64), want.view(np.int64))
+
+
 def test_in_diagram_mixing_equals_numpy_premixing(arm, weights):
     goals = np.array([[0.437, -0.018], [0.25, 0.05], [0.5, -0.05], [0.33, 0.01]])
     loads = np.array([0.52, 0.3, 0.6, 0.41])
@@ -223,6 +236,25 @@ def test_a_reused_online_bank_gives_a_fresh_banks_results(arm, weights):
 
 
 # -- the load estimator ------------------------------------------------------------------------
+@pytest.mark.parametrize("model, fast", [("planar2", True), ("planar2_heavy", False),
+                                         ("articulated3", True)])
+def test_controller_bank_terms_both_ways(model, fast):
+    """C - tau_g by inverse dynamics with gravity as constant forces (point masses) equals
+    Drake's bias term minus its gravity forces; a model with massive segments keeps the latter."""
+    arm = load_model(model)
+    bank = _ControllerBank(arm, 4)
+    assert [f is not None for _, f in bank._gravity] == [fast, fast]
+    rng = np.random.default_rng(2)
+    N = 4 * arm.n_joints
+    for _ in range(3):
+        theta, theta_dot = rng.uniform(-1.5, 1.5, N), rng.uniform(-3, 3, N)
+        for ctx in (bank.ctx1, bank.ctx0):
+            M, r = bank.terms(ctx, theta, theta_dot)
+            M_ref, r_ref = bank.terms(ctx, theta, theta_dot, general=True)
+            assert np.array_equal(M, M_ref)
+            assert np.max(np.abs(r - r_ref)) <= 1e-13 * max(1.0, np.max(np.abs(r_ref)))
+
+
 def test_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
     theta = np.array([-0.4, 1.1, 0.2, 0.7])
