@@ -40,14 +40,7 @@ DEFAULT_TIME_STEP_S = 0.01
 
 #: Period of the load estimator (and of the encoder model): a multiple of both steps of the
 #: engine's Richardson pair (10 and 20 ms), so both runs sample the arm at the same instants.
-#: On the 1,430 evaluation rollouts with the load hidden, 60 ms ends the arm within 0.343 /
-#: 0.453 mm at T / T + 1 s (40 ms: 0.335 / 0.429 mm) with estimates within 2.4 g (1.2 g), for
-#: two thirds of the estimator's work (README, "Online": the table of periods).
-DEFAULT_ESTIMATOR_PERIOD_S = 0.06
-#: With adapt, the period of the PlantIdentifier -- and then of the load estimator and the
-#: encoder model too, so all three sample the same instants: the self-calibration's figures
-#: (docs/adapt) were measured at 40 ms.
-DEFAULT_ADAPT_PERIOD_S = 0.04
+DEFAULT_ESTIMATOR_PERIOD_S = 0.04
 
 #: Prior variance of the identifier's m when the load is known (adapt without estimate_load).
 KNOWN_LOAD_VARIANCE_KG2 = 1e-12
@@ -86,7 +79,6 @@ class OnlineOptions:
     extrapolate: bool = False
     goal_time_constant_s: float | None = DEFAULT_GOAL_TIME_CONSTANT_S
     estimator_period_s: float = DEFAULT_ESTIMATOR_PERIOD_S
-    adapt_period_s: float = DEFAULT_ADAPT_PERIOD_S  # with adapt: every online sampler's period
     estimator_sigma: float = 1e-3
     estimator_ignore_before_s: float = 0.0
     # the LoadEstimator stops at T: a push in the hold is not learnt as load (LoadEstimator)
@@ -120,12 +112,6 @@ class OnlineOptions:
     @property
     def node_weights(self) -> np.ndarray:
         return np.array(self.node_f2).reshape(self.node_f2_shape)
-
-    @property
-    def sample_period_s(self) -> float:
-        """The period of the load estimator, the encoder model and (adapt) the identifier:
-        ``adapt_period_s`` with adapt, else ``estimator_period_s``."""
-        return self.adapt_period_s if self.adapt else self.estimator_period_s
 
 
 @dataclass
@@ -564,7 +550,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
         estimator = identifier = None
         if online.estimate_load:  # the load for the mixing: as without adapt
             estimator = builder.AddNamedSystem("load_estimator", LoadEstimator(
-                arm, n_arms=n_arms, period_s=online.sample_period_s,
+                arm, n_arms=n_arms, period_s=online.estimator_period_s,
                 sigma=online.estimator_sigma, hold_step_s=time_step,
                 ignore_before_s=online.estimator_ignore_before_s,
                 until_s=duration_s if online.freeze_load_estimate_at_T else None,
@@ -573,7 +559,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
             if not arm_major:
                 raise ValueError("the identifier needs the plant's joints in arm-major order")
             identifier = builder.AddNamedSystem("plant_identifier", PlantIdentifier(
-                arm, n_arms=n_arms, period_s=online.sample_period_s,
+                arm, n_arms=n_arms, period_s=online.estimator_period_s,
                 sigma=online.estimator_sigma, hold_step_s=time_step,
                 k_rel_std=online.adapt_k_rel_std, c_rel_std=online.adapt_c_rel_std,
                 prior_variance_kg2=online.adapt_load_std_kg ** 2,
@@ -585,7 +571,7 @@ def _add_online(builder, plant, instances, arm, n_arms, online, dmp, mixer, *,
             if not arm_major:
                 raise ValueError("the encoder model needs the plant's joints in arm-major order")
             encoder = builder.AddNamedSystem("encoder", EncoderNoise(
-                n_joints=arm.n_joints, n_arms=n_arms, period_s=online.sample_period_s,
+                n_joints=arm.n_joints, n_arms=n_arms, period_s=online.estimator_period_s,
                 noise_rad=online.encoder_noise_rad))
             builder.Connect(drive_port, encoder.state_input)
             drive_port = encoder.measured_output

@@ -108,16 +108,3 @@ def test_mismatch_scales_and_plants_are_validated(arm, weights):
         run_online(arm, weights, [0.4, 0.0], 0.45, plant=other)
     with pytest.raises(UsageError, match="probe torques"):
         static_stiffness(arm, weights, [0.4, 0.0], 0.45, torque_nm=0.0)
-
-
-def test_adapt_samples_at_its_own_period(arm, weights):
-    """The load estimator and the encoder model sample every 60 ms by default; with adapt the
-    identifier, the estimator and the encoder all sample every 40 ms (one grid of instants)."""
-    from dmp_drake.diagram import OnlineOptions, build_diagram
-    for adapt, period in ((False, 0.06), (True, 0.04)):
-        online = OnlineOptions.from_weights(weights, estimate_load=True, encoder_noise_rad=1e-4,
-                                            adapt=adapt)
-        assert online.sample_period_s == period
-        rd = build_diagram(arm, 2, config=weights.config, time_step=0.01, online=online)
-        systems = [rd.load_estimator, rd.encoder] + ([rd.identifier] if adapt else [])
-        assert [s.period_s for s in systems] == [period] * len(systems)

@@ -376,10 +376,8 @@ def test_goal_change_feedforward_brings_the_link_to_the_switched_goal(arm, weigh
     assert alone.hold_error_m.max() > 2e-3
     assert ff.hold_error_m.max() < 0.5e-3 and ff.error_m.max() < 1e-3
     assert ff.joint_limit_violation_rad.max() == 0.0
-    # the estimate feeds the plan: 0.58 mm worst of these at T + 1 s with the default 60 ms
-    # estimator (0.28 mm at 40 ms, whose estimates at the switch are within 0.8 g, not 1.8 g)
-    hidden = _switched(arm, weights, True, estimate_load=True)
-    assert hidden.hold_error_m.max() < 0.8e-3
+    hidden = _switched(arm, weights, True, estimate_load=True)  # the estimate feeds the plan
+    assert hidden.hold_error_m.max() < 0.5e-3
 
 
 def test_an_early_change_waits_for_the_handover(arm, weights):
