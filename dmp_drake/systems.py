@@ -1760,11 +1760,11 @@ class _ControllerBank:
 
     ``order`` is the plant index of each arm-major dof (None when that is the plant's own
     order). C - tau_g is Drake's ``CalcBiasTerm`` minus ``CalcGravityGeneralizedForces``, or --
-    the same numbers, one Drake call less -- ``CalcInverseDynamics`` at zero acceleration with
-    gravity as applied forces, when every body with mass in that context has its centre of
-    mass at its origin (point masses, e.g. the load): gravity is then m g at each body's
-    origin whatever the posture, so those forces are built once (``tests/test_online.py``
-    checks both ways agree)."""
+    one Drake call less, the same numbers up to rounding -- ``CalcInverseDynamics`` at zero
+    acceleration with gravity as applied forces, when every body with mass in that context
+    has its centre of mass at its origin (point masses, e.g. the load): gravity is then m g at
+    each body's origin whatever the posture, so those forces are built once
+    (``tests/test_online.py`` checks both ways agree to 1e-13)."""
 
     def __init__(self, arm, n_arms: int):
         from pydrake.multibody.plant import MultibodyPlant
