@@ -93,6 +93,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.seed < 0:
+        print(f"instructions.py: --seed must be >= 0, got {a.seed}", file=sys.stderr)
+        return 2
     if not 1 <= a.rollouts <= 50:
         print(f"instructions.py: --rollouts must be 1..50 (one bank), got {a.rollouts}",
               file=sys.stderr)
@@ -114,7 +117,8 @@ def main() -> int:
         if run.returncode != 0:
             sys.stderr.write(run.stderr[-4000:])
             return run.returncode
-        # dump 1: the warm-up runs; dump k + 1: CONFIGS[k - 1]; the last file: after "end"
+        # cg.out.1: the warm-up runs; cg.out.k+1: CONFIGS[k - 1]; the dump at exit is cg.out
+        # (not globbed)
         dumps = sorted(Path(tmp).glob("cg.out.*"), key=lambda f: int(f.suffix[1:]))
         if len(dumps) != len(CONFIGS) + 1:  # a marker called from elsewhere: counts unusable
             raise RuntimeError(f"expected {len(CONFIGS) + 1} callgrind dumps, got {len(dumps)}")

@@ -702,7 +702,8 @@ class MixingCoefficients(LeafSystem):
         return _memo_by_value(self._goal_memo, goal, compute)
 
     def load_hats(self, load_kg) -> np.ndarray:
-        """(n_arms, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)."""
+        """(loads, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)
+        at each of the finite ``load_kg`` (the caller checks them: a NaN gives zero hats)."""
         a = self._loads
         m = np.asarray(load_kg, dtype=float).ravel()
         L = a.size
@@ -1763,7 +1764,8 @@ class _ControllerBank:
     one Drake call less, the same numbers up to rounding -- ``CalcInverseDynamics`` at zero
     acceleration with gravity as applied forces, when every body with mass in that context
     has its centre of mass at its origin (point masses, e.g. the load): gravity is then m g at
-    each body's origin whatever the posture, so those forces are built once
+    each body's origin whatever the posture, so those forces are built once, from the masses
+    the contexts have at construction (change no mass in them afterwards)
     (``tests/test_online.py`` checks both ways agree to 1e-13)."""
 
     def __init__(self, arm, n_arms: int):
@@ -1819,7 +1821,8 @@ class _ControllerBank:
             q[order], v[order] = theta, theta_dot
             plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
         M = plant.CalcMassMatrix(ctx)
-        forces = None if general else next(f for c, f in self._gravity if c is ctx)
+        # another context (a clone, say) takes the general way
+        forces = None if general else next((f for c, f in self._gravity if c is ctx), None)
         if forces is None:
             r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
         else:
