@@ -18,7 +18,7 @@ Each engine first runs the bank once (banks built, IK and feature memos filled);
 marker call that makes callgrind start a new dump, the same bank again: that dump is the
 engine's count. Instructions are not time -- a cache miss costs one instruction and a
 hundred cycles -- so this ranks work, and the time benchmarks (``dmp-drake bench``) stay the
-measure of speed. Needs ``valgrind`` (Debian package) and ~10 minutes.
+measure of speed. Needs ``valgrind`` (Debian package) and ~20 minutes here.
 
     .venv/bin/python benchmarks/instructions.py [--rollouts 50] > docs/instructions.json
 """
