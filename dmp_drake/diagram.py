@@ -315,6 +315,8 @@ class RolloutDiagram:
                 var = est.default_prior[1] if load_prior_variance_kg2 is None \
                     else load_prior_variance_kg2
                 est.set_prior(est.GetMyMutableContextFromRoot(root), prior, var)
+        if self.load_estimator is not None:  # its running spring sums restart
+            self.load_estimator.reset(self.load_estimator.GetMyMutableContextFromRoot(root))
         if self.encoder is not None:
             self.encoder.set_noise(self.encoder.GetMyMutableContextFromRoot(root),
                                    float(self.online.encoder_noise_rad),

@@ -13,6 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (BasicVector, Diagram, DiagramBuilder, LeafSystem,
                                        ValueProducer)
+from pydrake.systems.primitives import DiscreteTimeIntegrator, Selector, SelectorParams
 
 from . import equations as eq
 from .config import DmpConfig
@@ -674,6 +675,7 @@ class MixingCoefficients(LeafSystem):
         load_kg = np.full(self.n_arms, 0.5 * (loads[0] + loads[-1])) if load_kg is None \
             else np.broadcast_to(np.asarray(load_kg, dtype=float), (self.n_arms,))
         self._loads = loads
+        self._unit_hats = np.eye(loads.size)
         self._goal_memo = [None, None]
         self._memo = [None, None]
         goal = np.asarray(goal_m, dtype=float).ravel()
@@ -703,24 +705,20 @@ class MixingCoefficients(LeafSystem):
 
     def load_hats(self, load_kg) -> np.ndarray:
         """(loads, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)
-        at each of the finite ``load_kg`` (the caller checks them: a NaN gives zero hats)."""
-        a = self._loads
+        at each of the finite ``load_kg`` (the caller checks them: a NaN gives zero hats).
+        With ``clamp_load`` each hat is ``np.interp`` of its node's unit vector (the end
+        nodes' values held outside); without, the end segments extend linearly."""
         m = np.asarray(load_kg, dtype=float).ravel()
+        if self.clamp_load:  # one np.interp per load node: L is small (2 in the paper)
+            hats = np.empty((m.size, self._loads.size))
+            for j, e in enumerate(self._unit_hats):
+                hats[:, j] = np.interp(m, self._loads, e)
+            return hats
+        a = self._loads
         L = a.size
         i = np.clip(np.searchsorted(a, m, side="right") - 1, 0, L - 2)
         rows = np.arange(m.size)
         hats = np.zeros((m.size, L))
-        if self.clamp_load:
-            # np.interp(m, loads, e_j) for every j at once, to the bit: inside a segment its
-            # slope (e_j[i+1] - e_j[i]) / (a[i+1] - a[i]) = -+1 / (a[i+1] - a[i]) times
-            # (m - a[i]) plus e_j[i]; the end nodes' values held outside (and at the last)
-            s = (m - a[i]) * (1.0 / (a[i + 1] - a[i]))
-            inner = (m > a[0]) & (m < a[-1])
-            hats[rows, i] = np.where(inner, 1.0 - s, 0.0)
-            hats[rows, i + 1] = np.where(inner, s, 0.0)
-            hats[m <= a[0], 0] = 1.0
-            hats[m >= a[-1], L - 1] = 1.0
-            return hats
         f = (m - a[i]) / (a[i + 1] - a[i])
         hats[rows, i] = 1.0 - f
         hats[rows, i + 1] += f
@@ -733,8 +731,13 @@ class MixingCoefficients(LeafSystem):
             if not np.all(np.isfinite(load)):
                 raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
             # multilinear: b(g, m) at node (goal node, load node j) is the goal weight times
-            # hat_j(m) (the load axis is the fastest in the node order)
-            return (self._goal_part(goal)[:, :, None] * self.load_hats(load)[:, None, :]).ravel()
+            # hat_j(m) (the load axis is the fastest in the node order); one product per load
+            # node (numpy's broadcasting over a last axis of L = 2 is slower)
+            goal_part, hats = self._goal_part(goal), self.load_hats(load)
+            b = np.empty(goal_part.shape + (hats.shape[1],))
+            for j in range(hats.shape[1]):
+                np.multiply(goal_part, hats[:, j:j + 1], out=b[:, :, j])
+            return b.ravel()
         # goal and load change rarely (a switch; the estimator's period): skip equal inputs
         output.SetFromVector(_memo_by_value(self._memo, (goal, load), compute))
 
@@ -823,70 +826,84 @@ def _check_drive_index(drive_index, N: int) -> None:
         raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
 
 
-class SpringImpulse(LeafSystem):
-    """The spring impulse a discrete plant holds between load-estimator samples, latched.
+class SpringImpulse(Diagram):
+    """Running sums of what a discrete plant holds at every step, for the load estimator.
 
     Inputs ``gear_state`` [q, dq/dt] and ``drive_state`` [theta, dtheta/dt], arm-major, N =
-    n_arms n joints (``drive_index`` maps them from a plant's state order). Every
-    ``hold_step_s`` (the plant's step h) it adds h (k (q - theta) + c dq/dt), what the plant
-    holds over that step (k, c: the model's springs and dampers); every ``period_s`` (r whole
-    steps) it latches the sum over the period just ended with the sample of that instant.
-    Output ``latch`` = [number of latches, their time, impulse, q - theta, theta, dtheta/dt,
-    dq/dt] (2 + 5 N). Nothing after ``until_s``.
+    n_arms n joints (``drive_index`` maps them from a plant's state order). Output
+    ``integrals`` (3 N) = h sum_j [q_j, dq/dt_j, theta_j] over the steps j before now (the
+    plant's step h = ``hold_step_s``). Over any stretch of steps the spring-damper impulse the
+    plant held is then k ([Q] - [Theta]) + c [dQ/dt], from the increments of these sums
+    (:meth:`impulse`): the estimator reads them at its samples, and nothing in Python runs
+    per step -- a Drake ``Selector`` picks q, dq/dt, theta out of the two states and a
+    ``DiscreteTimeIntegrator`` (explicit Euler at step h, what the plant holds) sums them.
 
-    A system of its own because it changes its state at every step: kept apart from the
-    estimate, the estimate's consumers (mixing coefficients, f2) are not recomputed at every
-    step, only when the estimate changes.
+    The sums start at 0 in a new Context, and :meth:`reset` restarts them (the online rollout
+    does, per rollout); only their increments are used, so a reused Context that is not
+    reset only costs the rounding of larger sums.
     """
 
-    def __init__(self, arm, *, n_arms: int = 1, period_s: float, hold_step_s: float,
-                 drive_index=None, until_s: float | None = None):
-        super().__init__()
+    def __init__(self, arm, *, n_arms: int = 1, hold_step_s: float, drive_index=None):
+        Diagram.__init__(self)
         B, n = int(n_arms), arm.n_joints
         self.N = N = B * n
         self.hold_step_s = float(hold_step_s)
-        self._r = _steps_per_period(float(period_s), self.hold_step_s)
-        self.until_s = np.inf if until_s is None else float(until_s)
+        if not self.hold_step_s > 0:
+            raise ValueError(f"hold_step_s must be > 0, got {hold_step_s}")
         self.drive_index = None if drive_index is None else np.asarray(drive_index, dtype=int)
         _check_drive_index(self.drive_index, N)
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
-        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
-        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
-        # state: [count of steps, the running impulse (N), the latch (2 + 5 N)]
-        self.DeclareDiscreteState(1 + N + 2 + 5 * N)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.hold_step_s, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._reset)
-        self.latch_output = self.DeclareVectorOutputPort(
-            "latch", 2 + 5 * N, self._calc_latch, prerequisites_of_calc={self.xd_ticket()})
+        theta_at = np.arange(N) if self.drive_index is None else self.drive_index
+        sp = SelectorParams()
+        sp.inputs = [_selector_input("gear_state", 2 * N), _selector_input("drive_state", 2 * N)]
+        out = SelectorParams.OutputPortParams()
+        out.name = "q_dq_theta"
+        out.selections = [_selection(0, i) for i in range(2 * N)] + \
+            [_selection(1, int(i)) for i in theta_at]
+        sp.outputs = [out]
+        builder = DiagramBuilder()
+        select = builder.AddNamedSystem("select", Selector(sp))
+        self.integrator = builder.AddNamedSystem(
+            "integrator", DiscreteTimeIntegrator(3 * N, self.hold_step_s))
+        builder.Connect(select.get_output_port(0), self.integrator.get_input_port(0))
+        builder.ExportInput(select.get_input_port(0), "gear_state")
+        builder.ExportInput(select.get_input_port(1), "drive_state")
+        builder.ExportOutput(self.integrator.get_output_port(0), "integrals")
+        builder.BuildInto(self)
+        self.set_name("spring_impulse")
+        self.gear_input, self.drive_input = self.get_input_port(0), self.get_input_port(1)
+        self.integrals_output = self.get_output_port(0)
 
-    def _update(self, context, discrete_state):
-        # ``discrete_state`` holds a copy of the current state on entry (Drake's contract)
-        t = context.get_time()
-        if t > self.until_s + 1e-9:
-            return
-        N = self.N
-        state = discrete_state.get_mutable_vector(0).get_mutable_value()
-        count = int(round(state[0]))
-        gear = self.gear_input.Eval(context)
-        theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
-        state[0] = count + 1
-        running = state[1:1 + N]
-        if count % self._r:  # between samples
-            running += self.hold_step_s * (self._k * (gear[:N] - theta) + self._c * gear[N:])
-            return
-        delta = gear[:N] - theta
-        latch = state[1 + N:]
-        latch[0], latch[1] = count // self._r + 1, t
-        latch[2:] = np.concatenate([running, delta, theta, theta_dot, gear[N:]])
-        running[:] = self.hold_step_s * (self._k * delta + self._c * gear[N:])
+    def impulse(self, before, after) -> np.ndarray:
+        """(N,) the spring-damper impulse k ([Q] - [Theta]) + c [dQ/dt] between two readings
+        of ``integrals``."""
+        return _held_impulse(self._k, self._c, np.asarray(before), np.asarray(after))
 
-    def _reset(self, context, discrete_state):
-        discrete_state.get_mutable_vector(0).SetFromVector(
-            np.zeros(context.get_discrete_state(0).size()))
+    def reset(self, context) -> None:
+        """Restart the sums at 0 in this system's ``context`` (from the root:
+        ``GetMyMutableContextFromRoot``)."""
+        self.integrator.set_integral_value(
+            self.GetMutableSubsystemContext(self.integrator, context), np.zeros(3 * self.N))
 
-    def _calc_latch(self, context, output):
-        output.SetFromVector(context.get_discrete_state(0).get_value()[1 + self.N:])
+
+def _held_impulse(k, c, before, after) -> np.ndarray:
+    """k ([Q] - [Theta]) + c [dQ/dt] from two readings of SpringImpulse's ``integrals``."""
+    N = k.size
+    d = after - before
+    return k * (d[:N] - d[2 * N:]) + c * d[N:2 * N]
+
+
+def _selector_input(name: str, size: int):
+    p = SelectorParams.InputPortParams()
+    p.name, p.size = name, int(size)
+    return p
+
+
+def _selection(port: int, offset: int):
+    s = SelectorParams.OutputSelection()
+    s.input_port_index, s.input_offset = int(port), int(offset)
+    return s
 
 
 class LoadEstimator(Diagram):
@@ -937,13 +954,12 @@ class LoadEstimator(Diagram):
 
     **Structure.** A Diagram of two LeafSystems, wired inside, with the ports above:
     ``hold_step_s`` given (a discrete plant of that step), a :class:`SpringImpulse` sums the
-    held spring impulse at every step and latches it with the sample at every period, and the
-    estimator proper reads the latch half a step later, so the estimate -- and the mixing and
-    DMP that follow it -- change once per period, not at every step. At the plant's ticks the
-    numbers are those of a single system updating at the period's instant (the latched sample
-    is that instant's, and a consumer at the next tick sees the same estimate); only a reader
-    between ticks (t_k < t <= t_k + h / 2) would see the previous estimate. For a continuous
-    gear (``hold_step_s=None``) the estimator samples its inputs at the period itself.
+    held spring impulse at every step, and the estimator proper, at every period's instant,
+    reads that sum with the sample of the same instant (both update then, from the same
+    state), so the estimate -- and the mixing and DMP that follow it -- change once per
+    period, not at every step, and only at the plant's ticks (no event of its own between
+    them). For a continuous gear (``hold_step_s=None``) the estimator samples its inputs at
+    the period and integrates the spring torque by the trapezoid.
 
     **An external force is indistinguishable from load** in this equation: a push during the
     hold would be learnt as a heavier load, the mixing would raise f2 and the joint would look
@@ -965,16 +981,15 @@ class LoadEstimator(Diagram):
             arm, n_arms=n_arms, period_s=period_s, prior_kg=prior_kg,
             prior_variance_kg2=prior_variance_kg2, sigma=sigma, drive_index=drive_index,
             hold_step_s=hold_step_s, ignore_before_s=ignore_before_s, until_s=until_s))
+        gear = builder.ExportInput(core.gear_input, "gear_state")
+        drive = builder.ExportInput(core.drive_input, "drive_state")
         impulse = None
-        if hold_step_s is None:
-            inputs = core
-        else:
-            impulse = inputs = builder.AddNamedSystem("spring_impulse", SpringImpulse(
-                arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
-                drive_index=drive_index, until_s=until_s))
-            builder.Connect(impulse.latch_output, core.latch_input)
-        builder.ExportInput(inputs.gear_input, "gear_state")
-        builder.ExportInput(inputs.drive_input, "drive_state")
+        if hold_step_s is not None:
+            impulse = builder.AddNamedSystem("spring_impulse", SpringImpulse(
+                arm, n_arms=n_arms, hold_step_s=hold_step_s, drive_index=drive_index))
+            builder.ConnectInput(gear, impulse.gear_input)
+            builder.ConnectInput(drive, impulse.drive_input)
+            builder.Connect(impulse.integrals_output, core.integrals_input)
         builder.ExportOutput(core.load_output, "load_kg")
         builder.ExportOutput(core.variance_output, "variance_kg2")
         builder.BuildInto(self)
@@ -991,10 +1006,25 @@ class LoadEstimator(Diagram):
         self.estimator.set_prior(self.GetMutableSubsystemContext(self.estimator, context),
                                  prior_kg, prior_variance_kg2)
 
+    def reset(self, context) -> None:
+        """Restart the SpringImpulse's running sums in this system's ``context``
+        (``GetMyMutableContextFromRoot``): for a new rollout in a reused Context (the
+        estimator's own state restarts at ``Simulator.Initialize``; the sums, Drake
+        primitives, only in a new Context)."""
+        if self.spring_impulse is not None:
+            self.spring_impulse.reset(
+                self.GetMutableSubsystemContext(self.spring_impulse, context))
+
 
 class _LoadEstimatorCore(LeafSystem):
     """The estimator proper of :class:`LoadEstimator` (its docstring has the method; it checks
     the arguments before building this)."""
+
+    # what a sample keeps, N numbers each (the SpringImpulse's sums stay 0 for a continuous
+    # gear); the period's equations are linear in their increments [.] and end sums, plus the
+    # two [M] v_mean terms
+    _ROWS = ("Q", "dQ", "Theta", "theta", "theta_dot", "p0", "p1", "r0", "r1", "delta",
+             "gear_v")
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
@@ -1025,21 +1055,22 @@ class _LoadEstimatorCore(LeafSystem):
             "prior mean, prior information and sigma^2",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_prior_terms),
             prerequisites_of_calc={self.all_parameters_ticket()})
-        if self.hold_step_s is None:  # a continuous gear: sample the inputs at the period
-            self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
-            self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
-            offset = 0.0
-        else:  # a discrete plant: the SpringImpulse's latch, half a step after each sample
-            self.latch_input = self.DeclareVectorInputPort("latch", 2 + 5 * N)
-            offset = 0.5 * self.hold_step_s
-        # state: [count of samples, A (B), b (B), and at the last sample: delta, theta, theta
-        #         dot, gear velocity, p0, p1, r0, r1 (N each), M0, M1 blocks (B n n), and the
-        #         posterior: estimate, variance (B)]
-        self._n_state = 1 + 2 * B + 8 * N + 2 * B * n * n + 2 * B
-        ends = np.cumsum([0, 1, B, B, N, N, N, N, N, N, N, N, B * n * n, B * n * n])
-        self._layout = list(zip(ends[:-1].tolist(), ends[1:].tolist()))
+        self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
+        self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
+        if self.hold_step_s is not None:  # a discrete plant: the SpringImpulse's sums
+            self.integrals_input = self.DeclareVectorInputPort("integrals", 3 * N)
+        # state: [count of samples, A (B), b (B), the last sample: the rows _ROWS (N each),
+        #         M0, M1 blocks (B n n); the posterior: estimate, variance (B)]
+        R = len(self._ROWS)
+        self._n_state = 1 + 2 * B + R * N + 2 * B * n * n + 2 * B
+        self._rows_at = 1 + 2 * B
+        self._weights = {}  # the linear part of (y, phi) in the rows' [.] and sums, by case
         self.DeclareDiscreteState(self._n_state)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, offset, self._update)
+        # a discrete plant: half a step after each period's tick, strictly between the plant's
+        # ticks whatever the rounding of k period against k r h (they differ by an ulp for some
+        # k at 60 ms / 10 ms): the state the plant reached at tick + h, and the sums up to it
+        self._lag = 0.0 if self.hold_step_s is None else 0.5 * self.hold_step_s
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, self._lag, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
         self.ignore_before_s = float(ignore_before_s)
         self.load_output = self.DeclareVectorOutputPort(
@@ -1080,32 +1111,49 @@ class _LoadEstimatorCore(LeafSystem):
                 return None
         return first if np.max(np.abs(first[1])) <= 1e-12 else None
 
-    def _sample(self, context):
-        """delta = q - theta, theta, dtheta/dt, dq/dt at the current inputs."""
-        N = self.arm.n_joints * self.n_arms
-        gear = self.gear_input.Eval(context)
-        theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
-        delta = gear[:N] - theta
-        return delta, theta, theta_dot, gear[N:]
-
-    def _model_terms(self, theta, theta_dot):
-        M1, r1 = self._terms(self._ctx1, theta, theta_dot)
-        if self._constant_part0 is None:
-            M0, r0 = self._terms(self._ctx0, theta, theta_dot)
-        else:
-            M0, r0 = self._constant_part0
-        M1 -= M0  # per kg (the terms are fresh arrays)
-        r1 -= r0
-        v = theta_dot.reshape(self.n_arms, -1, 1)
-        return (M0 @ v).ravel(), (M1 @ v).ravel(), r0, r1, M0, M1
-
-    def _split(self, x):
-        """Views of the state's parts (without the posterior, the last 2 B)."""
-        parts = [x[a:b] for a, b in self._layout]
+    def _views(self, x):
+        """(rows (R, N), M0 blocks, M1 blocks (B, n, n)) of the sample kept in state ``x``."""
         B, n = self.n_arms, self.arm.n_joints
-        parts[-2] = parts[-2].reshape(B, n, n)
-        parts[-1] = parts[-1].reshape(B, n, n)
-        return parts
+        a = self._rows_at
+        b = a + len(self._ROWS) * n * B
+        blocks = x[b:b + 2 * B * n * n].reshape(2, B, n, n)
+        return x[a:b].reshape(len(self._ROWS), -1), blocks[0], blocks[1]
+
+    def _linear_weights(self, general: bool) -> np.ndarray:
+        """W (2, 2, R, N): (y, phi) = sum over [.] (W[:, 0]) and end sums (W[:, 1]) of the
+        rows, weighted per joint -- everything of the period's equations but the [M] v_mean
+        terms and the constant int(c0 - g0) dt (see ``_update``)."""
+        if general not in self._weights:
+            R = {name: i for i, name in enumerate(self._ROWS)}
+            N = self._k.size
+            W = np.zeros((2, 2, len(self._ROWS), N))
+            P, h = self.period_s, self.hold_step_s
+            y, phi = W[0], W[1]
+            if h is None:
+                # a continuous gear: int k (q - theta) dt by the trapezoid with its end-slope
+                # correction (O(period^4)), k (P / 2) sum(delta) + k P^2 / 12 [dtheta - dq];
+                # the damping c int d(q - theta)/dt dt = c [delta]
+                y[1, R["delta"]] = 0.5 * P * self._k
+                y[0, R["theta_dot"]] = P * P / 12 * self._k
+                y[0, R["gear_v"]] = -P * P / 12 * self._k
+                y[0, R["delta"]] = self._c
+            else:
+                # the discrete plant holds the gear's k q + c dq/dt and the spring's -k theta
+                # over each step (summed exactly by the SpringImpulse): k ([Q] - [Theta]) +
+                # c [dQ]; its damping -c dtheta/dt is implicit, so its impulse is -c [theta]
+                y[0, R["Q"]], y[0, R["Theta"]] = self._k, -self._k
+                y[0, R["dQ"]], y[0, R["theta"]] = self._c, -self._c
+            y[0, R["p0"]] = -1.0
+            phi[0, R["p1"]] = 1.0
+            # + int r1 dt in phi and (general) - int r0 dt in y, over the period as in
+            # :meth:`_integral`: (P / 2) sum(r) - (h / 2) [r]
+            for out, r, sign in [(phi, R["r1"], 1.0)] + ([(y, R["r0"], -1.0)] if general
+                                                          else []):
+                out[1, r] = sign * 0.5 * P
+                if h is not None:
+                    out[0, r] = -sign * 0.5 * h
+            self._weights[general] = W
+        return self._weights[general]
 
     def _reset(self, context, discrete_state):
         x = np.zeros(self._n_state)
@@ -1122,56 +1170,54 @@ class _LoadEstimatorCore(LeafSystem):
 
     def _update(self, context, discrete_state):
         # ``discrete_state`` holds a copy of the current state on entry (Drake's contract): an
-        # update that changes nothing returns at once
+        # update that changes nothing returns at once; the new state is written into it, the
+        # last sample's part by views
+        t = context.get_time() + self._lag  # the instant the inputs show
+        if t > self.until_s + 1e-9:
+            return  # frozen: no sample after until_s can add data, and the estimate is final
         x = context.get_discrete_state(0).get_value()
         count = int(round(x[0]))
-        N = self.arm.n_joints * self.n_arms
-        if self.hold_step_s is None:
-            t = context.get_time()
-            if t > self.until_s + 1e-9:
-                return  # frozen: no sample after until_s can add data, and the estimate is final
-            delta, theta, theta_dot, gear_v = self._sample(context)
+        B, n = self.n_arms, self.arm.n_joints
+        N = B * n
+        new = discrete_state.get_mutable_vector(0).get_mutable_value()
+        rows, M0, M1 = self._views(new)
+        # this sample: inputs, then Drake's model terms (M1, r1 per kg: the 1 kg context
+        # minus the load-free part)
+        gear = self.gear_input.Eval(context)
+        theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
+        if self.hold_step_s is not None:
+            rows[:3] = self.integrals_input.Eval(context).reshape(3, N)
+        rows[3], rows[4], rows[10] = theta, theta_dot, gear[N:]
+        np.subtract(gear[:N], theta, out=rows[9])
+        general = self._constant_part0 is None
+        Mk, rk = self._terms(self._ctx1, theta, theta_dot)
+        if general:
+            M0[:], rows[7] = self._terms(self._ctx0, theta, theta_dot)
         else:
-            latch = self.latch_input.Eval(context)
-            if int(round(latch[0])) == count:
-                return  # no new sample (after until_s the SpringImpulse latches no more)
-            if int(round(latch[0])) != count + 1:  # a bug, not a diverging rollout
-                raise AssertionError(f"the load estimator missed a sample: latch "
-                                     f"{int(round(latch[0]))} after {count}")
-            t = latch[1]
-            impulse, delta, theta, theta_dot, gear_v = latch[2:].reshape(5, N)
-        _, A, b, *old = self._split(x)
-        new_terms = self._model_terms(theta, theta_dot)
-        A, b = A.copy(), b.copy()
+            M0[:], rows[7] = self._constant_part0
+        np.subtract(Mk, M0, out=M1)
+        np.subtract(rk, rows[7], out=rows[8])
+        v = theta_dot.reshape(B, n, 1)
+        np.matmul(M0, v, out=rows[5].reshape(B, n, 1))
+        np.matmul(M1, v, out=rows[6].reshape(B, n, 1))
+        A, b = new[1:1 + B], new[1 + B:1 + 2 * B]  # views: updated in place
         if count > 0 and self.ignore_before_s + 1e-9 < t:
-            d0, th0, v0, gear_v0, p00, p10, r00, r10, M00, M10 = old
-            p01, p11, r01, r11, M01, M11 = new_terms
-            B = self.n_arms
-            v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
-            dM1v = ((M11 - M10) @ v_mean).ravel()
-            if self.hold_step_s is None:
-                # a continuous gear: int k (q - theta) dt by the trapezoid with its end-slope
-                # correction (O(period^4)); the damping c int d(q - theta)/dt dt = c [delta]
-                hp = self.period_s
-                spring = self._k * (0.5 * hp * (d0 + delta) + hp * hp / 12 * (
-                    (gear_v0 - v0) - (gear_v - theta_dot))) + self._c * (delta - d0)
-            else:
-                # the discrete plant holds the gear's k q + c dq/dt and the spring's -k theta
-                # over each step (summed exactly by the SpringImpulse); its damping
-                # -c dtheta/dt is implicit, so its impulse is exactly -c [theta]
-                spring = impulse - self._c * (theta - th0)
-            if self._constant_part0 is None:
-                dM0v = ((M01 - M00) @ v_mean).ravel()
-                y = spring - (p01 - p00) + dM0v - self._integral(r00, r01)
+            old, M0_old, M1_old = self._views(x)
+            inc_sum = np.stack([rows - old, rows + old])  # [.] and end sums of every row
+            y, phi = np.einsum("okrj,krj->oj", self._linear_weights(general), inc_sum)
+            # int dM/dt dtheta/dt dt as [M] times the mean velocity
+            v_mean = (0.5 * inc_sum[1, 4]).reshape(B, n, 1)
+            phi -= ((M1 - M1_old) @ v_mean).ravel()
+            if general:
+                y += ((M0 - M0_old) @ v_mean).ravel()
             else:  # dM0 = 0: only the constant int(c0 - g0) dt is left of the load-free part
-                y = spring - (p01 - p00) - self._integral0
-            phi = (p11 - p10) - dM1v + self._integral(r10, r11)
-            A += (phi * phi).reshape(B, -1).sum(axis=1)
-            b += (phi * y).reshape(B, -1).sum(axis=1)
-        p0, p1, r0, r1, M0, M1 = new_terms
-        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
-            [[count + 1], A, b, delta, theta, theta_dot, gear_v, p0, p1, r0, r1,
-             M0.ravel(), M1.ravel(), *self._posterior(context, A, b)]))
+                y -= self._integral0
+            # the sums over each arm's joints
+            phi, y = phi.reshape(B, n), y.reshape(B, n)
+            A += np.einsum("ij,ij->i", phi, phi)
+            b += np.einsum("ij,ij->i", phi, y)
+        new[0] = count + 1
+        new[-2 * B:-B], new[-B:] = self._posterior(context, A, b)
 
     def _posterior(self, context, A, b):
         """(estimate, variance) from the sums A = sum |phi|^2, b = sum phi . y and the prior."""
@@ -1788,6 +1834,10 @@ class _ControllerBank:
         self.blocks = (np.arange(N).reshape(-1, n, 1), np.arange(N).reshape(-1, 1, n))
         self._zero = np.zeros(plant.num_velocities())
         self._gravity = [(c, self._constant_gravity(c)) for c in (self.ctx1, self.ctx0)]
+        # by identity: ctx1 and ctx0 live as long as the bank; any other context (a clone)
+        # finds nothing and takes the general way
+        self._forces = {id(c): f for c, f in self._gravity}
+        self._n = n
 
     def _constant_gravity(self, ctx):
         """Gravity on every body as ``MultibodyForces``, or None if a body with mass has its
@@ -1822,11 +1872,14 @@ class _ControllerBank:
             plant.SetPositionsAndVelocities(ctx, np.concatenate([q, v]))
         M = plant.CalcMassMatrix(ctx)
         # another context (a clone, say) takes the general way
-        forces = None if general else next((f for c, f in self._gravity if c is ctx), None)
+        forces = None if general else self._forces.get(id(ctx))
         if forces is None:
             r = plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx)
         else:
             r = plant.CalcInverseDynamics(ctx, self._zero, forces)
         if order is not None:
-            M, r = M[np.ix_(order, order)], r[order]
-        return M[self.blocks], r
+            return M[np.ix_(order, order)][self.blocks], r[order]
+        # the diagonal blocks of the fresh M as a view (one arm's block every n (1 + N)
+        # entries), a fraction of fancy indexing's cost
+        n, (s0, s1) = self._n, M.strides
+        return np.ndarray((M.shape[0] // n, n, n), float, M, 0, (n * (s0 + s1), s0, s1)), r

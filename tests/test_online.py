@@ -37,21 +37,10 @@ def weights(arm):
 
 
 # -- an unconnected goal port is today's DMP, bit for bit ------------------------------------
-# Generated with the DmpSystem / Mixer / CanonicalSystem of commit 6f9ddd1 (before issue 9) on
-# pydrake 1.51.1, x86-64: the hand-wired Diagram of ``_wired`` at goal (0.437, -0.018) m,
-# 0.52 kg, plant [theta, dtheta] then DMP desired_state, discrete (h = 10 ms, t = 2.5 s) and
-# continuous (radau3 at 1e-4, t = 0.5 s).
-GOLDEN = {
-    0.01: ['-0x1.5c76279b5499fp-1', '0x1.412a5940efd38p+0', '-0x1.29c38d5eaed83p-10',
-           '-0x1.a742635a3524ap-8', '-0x1.da65197070028p-2', '0x1.5e6a92e3c6445p+0',
-           '0x1.15a97b6b01c00p-7', '0x1.dc278a9888000p-15'],
-    None: ['-0x1.0a317e51921e0p-1', '0x1.277f288eaa192p+0', '0x1.49bdef769cfe5p-2',
-           '0x1.bc0573b0e6893p-1', '-0x1.d57834731fee4p-2', '0x1.3510ebb0afdcdp+0',
-           '0x1.248f3d8270e96p-2', '0x1.928fe9e500428p-1'],
-}
-
-
-def _wired(arm, weights, h):
+def _wired(arm, weights, h, systems):
+    """The hand-wired Diagram at goal (0.437, -0.018) m, 0.52 kg, built from ``systems``'
+    CanonicalSystem / DmpSystem / Mixer: plant [theta, dtheta] then DMP desired_state,
+    discrete (h = 10 ms, t = 2.5 s) or continuous (radau3 at 1e-4, t = 0.5 s)."""
     cfg = weights.config
     goal_m, load = np.array([0.437, -0.018]), 0.52
     b = DiagramBuilder()
@@ -59,11 +48,11 @@ def _wired(arm, weights, h):
     (inst,) = add_compliant_arms(plant, arm)
     plant.Finalize()
     (c1, w1), (c2, w2) = cfg.f1_basis(), cfg.f2_basis()
-    can = b.AddSystem(CanonicalSystem(tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=h))
-    dmp = b.AddSystem(DmpSystem(start=arm.start_rad, goal=arm.inverse_kinematics(goal_m),
+    can = b.AddSystem(systems.CanonicalSystem(tau=cfg.tau, alpha_x=cfg.alpha_x, time_step=h))
+    dmp = b.AddSystem(systems.DmpSystem(start=arm.start_rad, goal=arm.inverse_kinematics(goal_m),
                                 tau=cfg.tau, alpha_z=cfg.alpha_z, beta_z=cfg.beta_z,
                                 centers=c1, widths=w1, weights=weights.f1, time_step=h))
-    mix = b.AddSystem(Mixer(node_weights=weights.f2, centers=c2, widths=w2,
+    mix = b.AddSystem(systems.Mixer(node_weights=weights.f2, centers=c2, widths=w2,
                             coefficients=weights.grid.coefficients(goal_m, load)))
     b.Connect(can.GetOutputPort("phase"), dmp.GetInputPort("phase"))
     b.Connect(can.GetOutputPort("phase"), mix.GetInputPort("phase"))
@@ -85,8 +74,14 @@ def _wired(arm, weights, h):
 
 @pytest.mark.parametrize("h", [0.01, None])
 def test_unconnected_goal_port_is_todays_dmp_bit_for_bit(arm, weights, h):
-    got = [float(v).hex() for v in _wired(arm, weights, h)]
-    assert got == GOLDEN[h]
+    """Today's DMP systems (goal port unconnected) against the pre-issue-9 ones of commit
+    6f9ddd1 (tests/legacy_dmp_6f9ddd1.py), both run here: the same bits."""
+    import dmp_drake.systems as today
+
+    import legacy_dmp_6f9ddd1 as before
+    got, want = _wired(arm, weights, h, today), _wired(arm, weights, h, before)
+    assert np.ptp(want[:4]) > 0.1  # the arm moved
+    assert [float(v).hex() for v in got] == [float(v).hex() for v in want]
 
 
 def test_connected_constant_goal_equals_the_parameter_and_the_filter_is_silent(weights):
@@ -157,17 +152,31 @@ def test_coefficients_system_equals_the_grid(arm, weights):
     assert np.allclose(got, [g.coefficients(x, 0.6) for x in goals], atol=1e-15)
 
 
-def test_load_hats_are_np_interp_to_the_bit(weights):
-    """MixingCoefficients' load hats (one vectorised pass) are np.interp of each node's unit
-    vector, bit for bit, inside, at and beyond the nodes of a 2- and a 4-node load axis."""
+def test_load_hats_are_the_load_axis_hat_functions(weights):
+    """MixingCoefficients' load hats, inside, at and beyond the nodes of a 2- and a 4-node
+    load axis: a partition of unity that reproduces the load (held at the end nodes when
+    clamped, extended linearly when not), one-hot at the nodes, <= 2 nonzero per load."""
+    from dmp_drake.mixing import NodeGrid
     for loads in (np.asarray(weights.grid.loads_kg), np.array([0.1, 0.25, 0.4, 0.7])):
-        sys_ = MixingCoefficients(weights.grid, n_arms=3)
-        sys_._loads = loads
+        grid = NodeGrid(weights.grid.goal_axes, tuple(loads))
         rng = np.random.default_rng(5)
         m = np.concatenate([rng.uniform(loads[0] - 0.2, loads[-1] + 0.2, 20000), loads,
                             np.nextafter(loads, 0), np.nextafter(loads, 1)])
-        want = np.column_stack([np.interp(m, loads, e) for e in np.eye(loads.size)])
-        assert np.array_equal(sys_.load_hats(m).view(np.int64), want.view(np.int64))
+        for clamp in (True, False):
+            hats = MixingCoefficients(grid, n_arms=3, clamp_load=clamp).load_hats(m)
+            assert hats.shape == (m.size, loads.size)
+            assert np.max(np.abs(hats.sum(axis=1) - 1.0)) <= 1e-15
+            assert np.all(np.count_nonzero(hats, axis=1) <= 2)
+            want = np.clip(m, loads[0], loads[-1]) if clamp else m
+            assert np.max(np.abs(hats @ loads - want)) <= 1e-15
+            if clamp:
+                assert hats.min() >= 0.0
+            # inside the axis the two ways are the same function
+            inside = (m > loads[0]) & (m < loads[-1])
+            other = MixingCoefficients(grid, n_arms=3, clamp_load=not clamp).load_hats(m)
+            assert np.max(np.abs(hats[inside] - other[inside])) <= 1e-15
+        assert np.array_equal(MixingCoefficients(grid, n_arms=3).load_hats(loads),
+                              np.eye(loads.size))
 
 
 def test_in_diagram_mixing_equals_numpy_premixing(arm, weights):
