@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (BasicVector, Diagram, DiagramBuilder, LeafSystem,
                                        ValueProducer)
-from pydrake.systems.primitives import DiscreteTimeIntegrator, Selector, SelectorParams
+from pydrake.systems.primitives import DiscreteTimeIntegrator, Multiplexer
 
 from . import equations as eq
 from .config import DmpConfig
@@ -821,6 +821,16 @@ def _arm_major(drive, drive_index, N: int):
     return drive[drive_index], drive[N + drive_index]
 
 
+def _ticks_coincide(period_s: float, step_s: float, until_s: float) -> bool:
+    """Whether Drake's periodic events of ``period_s`` (j period_s) fall exactly on those of
+    ``step_s`` (k step_s, k = j r) for every j up to ``until_s`` (False for an infinite one)."""
+    if not np.isfinite(until_s):
+        return False
+    r = _steps_per_period(period_s, step_s)
+    j = np.arange(int(np.ceil(until_s / period_s)) + 2, dtype=float)
+    return bool(np.all(j * period_s == (j * r) * step_s))
+
+
 def _check_drive_index(drive_index, N: int) -> None:
     if drive_index is not None and sorted(np.asarray(drive_index).tolist()) != list(range(N)):
         raise ValueError(f"drive_index must be a permutation of 0..{N - 1}")
@@ -829,14 +839,15 @@ def _check_drive_index(drive_index, N: int) -> None:
 class SpringImpulse(Diagram):
     """Running sums of what a discrete plant holds at every step, for the load estimator.
 
-    Inputs ``gear_state`` [q, dq/dt] and ``drive_state`` [theta, dtheta/dt], arm-major, N =
-    n_arms n joints (``drive_index`` maps them from a plant's state order). Output
-    ``integrals`` (3 N) = h sum_j [q_j, dq/dt_j, theta_j] over the steps j before now (the
-    plant's step h = ``hold_step_s``). Over any stretch of steps the spring-damper impulse the
-    plant held is then k ([Q] - [Theta]) + c [dQ/dt], from the increments of these sums
-    (:meth:`impulse`): the estimator reads them at its samples, and nothing in Python runs
-    per step -- a Drake ``Selector`` picks q, dq/dt, theta out of the two states and a
-    ``DiscreteTimeIntegrator`` (explicit Euler at step h, what the plant holds) sums them.
+    Inputs ``gear_state`` [q, dq/dt] (arm-major, N = n_arms n joints) and ``drive_state``
+    [theta, dtheta/dt] (a plant's state: ``drive_index`` maps it to arm-major). Output
+    ``integrals`` (4 N) = h sum_j of the two inputs over the steps j before now (the plant's
+    step h = ``hold_step_s``), the drive part in its input's order; :meth:`sums` gives the
+    arm-major [Q, dQ/dt, Theta] of a reading. Over any stretch of steps the spring-damper
+    impulse the plant held is then k ([Q] - [Theta]) + c [dQ/dt], from the increments of
+    these sums (:meth:`impulse`): the estimator reads them at its samples, and nothing in
+    Python runs per step -- two Drake ``DiscreteTimeIntegrator`` (explicit Euler at step h,
+    what the plant holds) sum the two states, a ``Multiplexer`` joins them when read.
 
     The sums start at 0 in a new Context, and :meth:`reset` restarts them (the online rollout
     does, per rollout); only their increments are used, so a reused Context that is not
@@ -854,37 +865,40 @@ class SpringImpulse(Diagram):
         _check_drive_index(self.drive_index, N)
         self._k = np.tile(arm.stiffness, B)
         self._c = np.tile(arm.damping, B)
-        theta_at = np.arange(N) if self.drive_index is None else self.drive_index
-        sp = SelectorParams()
-        sp.inputs = [_selector_input("gear_state", 2 * N), _selector_input("drive_state", 2 * N)]
-        out = SelectorParams.OutputPortParams()
-        out.name = "q_dq_theta"
-        out.selections = [_selection(0, i) for i in range(2 * N)] + \
-            [_selection(1, int(i)) for i in theta_at]
-        sp.outputs = [out]
         builder = DiagramBuilder()
-        select = builder.AddNamedSystem("select", Selector(sp))
-        self.integrator = builder.AddNamedSystem(
-            "integrator", DiscreteTimeIntegrator(3 * N, self.hold_step_s))
-        builder.Connect(select.get_output_port(0), self.integrator.get_input_port(0))
-        builder.ExportInput(select.get_input_port(0), "gear_state")
-        builder.ExportInput(select.get_input_port(1), "drive_state")
-        builder.ExportOutput(self.integrator.get_output_port(0), "integrals")
+        self.integrators = [builder.AddNamedSystem(
+            name, DiscreteTimeIntegrator(2 * N, self.hold_step_s)) for name in ("gear", "drive")]
+        mux = builder.AddNamedSystem("integrals", Multiplexer([2 * N, 2 * N]))
+        for i, (integrator, name) in enumerate(zip(self.integrators,
+                                                    ("gear_state", "drive_state"))):
+            builder.ExportInput(integrator.get_input_port(0), name)
+            builder.Connect(integrator.get_output_port(0), mux.get_input_port(i))
+        builder.ExportOutput(mux.get_output_port(0), "integrals")
         builder.BuildInto(self)
         self.set_name("spring_impulse")
         self.gear_input, self.drive_input = self.get_input_port(0), self.get_input_port(1)
         self.integrals_output = self.get_output_port(0)
 
+    def sums(self, integrals) -> np.ndarray:
+        """(3, N): the arm-major h sum of q, dq/dt and theta in a reading of ``integrals``."""
+        N = self.N
+        integrals = np.asarray(integrals)
+        theta = integrals[2 * N:3 * N] if self.drive_index is None else \
+            integrals[2 * N + self.drive_index]
+        return np.concatenate([integrals[:2 * N], theta]).reshape(3, N)
+
     def impulse(self, before, after) -> np.ndarray:
         """(N,) the spring-damper impulse k ([Q] - [Theta]) + c [dQ/dt] between two readings
         of ``integrals``."""
-        return _held_impulse(self._k, self._c, np.asarray(before), np.asarray(after))
+        return _held_impulse(self._k, self._c, self.sums(before).ravel(),
+                             self.sums(after).ravel())
 
     def reset(self, context) -> None:
         """Restart the sums at 0 in this system's ``context`` (from the root:
         ``GetMyMutableContextFromRoot``)."""
-        self.integrator.set_integral_value(
-            self.GetMutableSubsystemContext(self.integrator, context), np.zeros(3 * self.N))
+        for integrator in self.integrators:
+            integrator.set_integral_value(
+                self.GetMutableSubsystemContext(integrator, context), np.zeros(2 * self.N))
 
 
 def _held_impulse(k, c, before, after) -> np.ndarray:
@@ -892,18 +906,6 @@ def _held_impulse(k, c, before, after) -> np.ndarray:
     N = k.size
     d = after - before
     return k * (d[:N] - d[2 * N:]) + c * d[N:2 * N]
-
-
-def _selector_input(name: str, size: int):
-    p = SelectorParams.InputPortParams()
-    p.name, p.size = name, int(size)
-    return p
-
-
-def _selection(port: int, offset: int):
-    s = SelectorParams.OutputSelection()
-    s.input_port_index, s.input_offset = int(port), int(offset)
-    return s
 
 
 class LoadEstimator(Diagram):
@@ -1058,7 +1060,7 @@ class _LoadEstimatorCore(LeafSystem):
         self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
         self.drive_input = self.DeclareVectorInputPort("drive_state", 2 * N)
         if self.hold_step_s is not None:  # a discrete plant: the SpringImpulse's sums
-            self.integrals_input = self.DeclareVectorInputPort("integrals", 3 * N)
+            self.integrals_input = self.DeclareVectorInputPort("integrals", 4 * N)
         # state: [count of samples, A (B), b (B), the last sample: the rows _ROWS (N each),
         #         M0, M1 blocks (B n n); the posterior: estimate, variance (B)]
         R = len(self._ROWS)
@@ -1066,10 +1068,14 @@ class _LoadEstimatorCore(LeafSystem):
         self._rows_at = 1 + 2 * B
         self._weights = {}  # the linear part of (y, phi) in the rows' [.] and sums, by case
         self.DeclareDiscreteState(self._n_state)
-        # a discrete plant: half a step after each period's tick, strictly between the plant's
-        # ticks whatever the rounding of k period against k r h (they differ by an ulp for some
-        # k at 60 ms / 10 ms): the state the plant reached at tick + h, and the sums up to it
-        self._lag = 0.0 if self.hold_step_s is None else 0.5 * self.hold_step_s
+        # a discrete plant: at the period's ticks when Drake puts them on the plant's ticks to
+        # the bit (j period == (j r) h up to until_s: 40 ms over 10 or 20 ms steps), reading
+        # the state and sums there as the plant's update does; else (60 ms over 10 ms differ by
+        # an ulp at j = 11, and an estimator that never freezes has no end to check) half a
+        # step after them, strictly between the plant's ticks: the state the plant reached at
+        # tick + h, and the sums up to it
+        self._lag = 0.0 if self.hold_step_s is None or _ticks_coincide(
+            self.period_s, self.hold_step_s, self.until_s) else 0.5 * self.hold_step_s
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, self._lag, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
         self.ignore_before_s = float(ignore_before_s)
@@ -1185,8 +1191,11 @@ class _LoadEstimatorCore(LeafSystem):
         # minus the load-free part)
         gear = self.gear_input.Eval(context)
         theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
-        if self.hold_step_s is not None:
-            rows[:3] = self.integrals_input.Eval(context).reshape(3, N)
+        if self.hold_step_s is not None:  # the SpringImpulse's sums, arm-major
+            sums = self.integrals_input.Eval(context)
+            rows[:2] = sums[:2 * N].reshape(2, N)
+            rows[2] = sums[2 * N:3 * N] if self.drive_index is None else \
+                sums[2 * N + self.drive_index]
         rows[3], rows[4], rows[10] = theta, theta_dot, gear[N:]
         np.subtract(gear[:N], theta, out=rows[9])
         general = self._constant_part0 is None
