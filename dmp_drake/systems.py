@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (BasicVector, Diagram, DiagramBuilder, LeafSystem,
-                                       ValueProducer)
+                                       NumericParameterIndex, ValueProducer)
 from pydrake.systems.primitives import DiscreteTimeIntegrator, Multiplexer
 
 from . import equations as eq
@@ -511,6 +511,14 @@ class OnlineDmp(DmpSystem):
         self.coefficients_parameter = self.DeclareNumericParameter(BasicVector(b))
         self.coefficients_input = self.DeclareVectorInputPort(
             "coefficients", self.groups * self.n_nodes)
+        # the mixed weights, looked at again only when the coefficients may have changed (an
+        # estimate's period, a goal switch), not at every step
+        self._mixed = self.DeclareCacheEntry(
+            "sum_k b_k W_k per group", ValueProducer(
+                allocate=lambda: AbstractValue.Make(()), calc=self._calc_mixed),
+            prerequisites_of_calc={
+                self.coefficients_input.ticket(),
+                self.numeric_parameter_ticket(NumericParameterIndex(self.coefficients_parameter))})
 
     def set_coefficients(self, context, b) -> None:
         context.get_mutable_numeric_parameter(self.coefficients_parameter).SetFromVector(
@@ -519,11 +527,14 @@ class OnlineDmp(DmpSystem):
     def _phase(self, context) -> float:
         return context.get_discrete_state(1).GetAtIndex(0)
 
-    def _f2(self, context, x: float) -> np.ndarray:
+    def _calc_mixed(self, context, value) -> None:
         b = _port_or_parameter(context, self.coefficients_input, self.coefficients_parameter)
-        mixed = _mix_by_value(self._mix_memo, b, self._nodes, self.ndof,
-                              self._f2_centers.size)
-        return mixed @ self._f2_features(x, self._f2_centers, self._f2_widths)
+        value.set_value(_mix_by_value(self._mix_memo, b, self._nodes, self.ndof,
+                                      self._f2_centers.size))
+
+    def _f2(self, context, x: float) -> np.ndarray:
+        return self._mixed.Eval(context) @ self._f2_features(x, self._f2_centers,
+                                                              self._f2_widths)
 
     def _reset(self, context, state):
         super()._reset(context, state)
@@ -1067,6 +1078,7 @@ class _LoadEstimatorCore(LeafSystem):
         self._n_state = 1 + 2 * B + R * N + 2 * B * n * n + 2 * B
         self._rows_at = 1 + 2 * B
         self._weights = {}  # the linear part of (y, phi) in the rows' [.] and sums, by case
+        self._inc_sum = np.empty((2, R, N))
         self.DeclareDiscreteState(self._n_state)
         # a discrete plant: at the period's ticks when Drake puts them on the plant's ticks to
         # the bit (j period == (j r) h up to until_s: 40 ms over 10 or 20 ms steps), reading
@@ -1212,7 +1224,9 @@ class _LoadEstimatorCore(LeafSystem):
         A, b = new[1:1 + B], new[1 + B:1 + 2 * B]  # views: updated in place
         if count > 0 and self.ignore_before_s + 1e-9 < t:
             old, M0_old, M1_old = self._views(x)
-            inc_sum = np.stack([rows - old, rows + old])  # [.] and end sums of every row
+            inc_sum = self._inc_sum  # [.] and end sums of every row (scratch)
+            np.subtract(rows, old, out=inc_sum[0])
+            np.add(rows, old, out=inc_sum[1])
             y, phi = np.einsum("okrj,krj->oj", self._linear_weights(general), inc_sum)
             # int dM/dt dtheta/dt dt as [M] times the mean velocity
             v_mean = (0.5 * inc_sum[1, 4]).reshape(B, n, 1)

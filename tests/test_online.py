@@ -290,6 +290,70 @@ def test_estimator_shortcut_for_a_constant_load_free_part_is_the_general_update(
     assert np.max(np.abs(loads[0] - loads[1])) <= 1e-12
 
 
+def test_spring_impulse_sums_what_a_discrete_plant_holds(arm):
+    """SpringImpulse's Drake integrators: h sum of the inputs over the steps before now, the
+    drive part picked arm-major through drive_index, the impulse k([Q] - [Theta]) + c [dQ],
+    and reset() restarts the sums."""
+    from dmp_drake.systems import SpringImpulse
+    N, h = 4, 0.01
+    perm = np.array([2, 3, 0, 1])  # plant order: arm 1 first
+    b = DiagramBuilder()
+    spring = b.AddSystem(SpringImpulse(arm, n_arms=2, hold_step_s=h, drive_index=perm))
+    gear = np.array([0.3, -0.2, 0.5, 0.1, 1.0, -1.0, 0.5, 2.0])
+    drive = np.array([0.4, 0.0, 0.25, -0.25, 3.0, 3.0, 3.0, 3.0])  # plant order
+    for port, value in ((spring.gear_input, gear), (spring.drive_input, drive)):
+        src = b.AddSystem(ConstantVectorSource(value))
+        b.Connect(src.get_output_port(), port)
+    sim = Simulator(b.Build())
+    sim.Initialize()
+    ctx = spring.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    readings = []
+    for t in (0.04, 0.10):
+        sim.AdvanceTo(t)
+        readings.append(spring.integrals_output.Eval(ctx).copy())
+    steps = np.array([4, 10])  # the updates at 0, h, ..., t - h
+    for n_steps, reading in zip(steps, readings):
+        np.testing.assert_allclose(reading, n_steps * h * np.concatenate([gear, drive]),
+                                   rtol=1e-14)
+    theta = drive[:N][perm]
+    np.testing.assert_allclose(spring.sums(readings[0])[2], 4 * h * theta, rtol=1e-14)
+    want = 6 * h * (np.tile(arm.stiffness, 2) * (gear[:N] - theta) +
+                    np.tile(arm.damping, 2) * gear[N:])
+    np.testing.assert_allclose(spring.impulse(*readings), want, rtol=1e-12, atol=1e-15)
+    spring.reset(ctx)
+    assert not np.any(spring.integrals_output.Eval(ctx))
+
+
+def test_estimator_samples_on_the_ticks_only_where_they_coincide():
+    """Drake's period ticks j P equal the plant's (j r) h to the bit for 40 ms over 10 and
+    20 ms steps, not for 60 ms over 10 ms (j = 11 is an ulp early): the estimator then samples
+    half a step later, strictly between the plant's ticks; an estimator that never freezes
+    always does."""
+    from dmp_drake.systems import _ticks_coincide
+    assert _ticks_coincide(0.04, 0.01, 3.0) and _ticks_coincide(0.04, 0.02, 3.0)
+    assert not _ticks_coincide(0.06, 0.01, 3.0)
+    assert 11 * 0.06 != 66 * 0.01  # the reason (ulp), as Drake computes the two ticks
+    assert not _ticks_coincide(0.04, 0.01, np.inf)
+    arm = load_model("planar2")
+    lags = [LoadEstimator(arm, period_s=p, hold_step_s=0.01, until_s=u).estimator._lag
+            for p, u in ((0.04, 2.0), (0.06, 2.0), (0.04, None))]
+    assert lags == [0.0, 0.005, 0.005]
+
+
+def test_estimator_converges_between_the_ticks(arm, weights):
+    """At 60 ms (samples half a step after the period's ticks) the hidden loads are found as
+    at 40 ms: within 5 g (see the noise-free test's tolerance) at T and after the hold."""
+    goals = np.array([[0.25, -0.05], [0.5, 0.05], [0.4, 0.0]])
+    loads = np.array([0.3, 0.6, 0.44])
+    options = OnlineOptions.from_weights(weights, estimate_load=True, estimator_period_s=0.06)
+    engine = RolloutEngine(arm=arm, bank_size=3, config=weights.config, online=options)
+    out = engine.run(Batch(goals, loads, weights.f1, np.zeros((3, 2, weights.config.n_f2))))
+    assert np.max(np.abs(out.load_estimate_kg - loads)) <= 5e-3
+    assert np.max(np.abs(out.load_estimate_hold_kg - loads)) <= 5e-3
+    assert abs(out.load_estimate_kg[0] - 0.45) > 0.1  # it left the prior
+    assert np.max(out.error_m) <= 2e-3
+
+
 def test_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
     theta = np.array([-0.4, 1.1, 0.2, 0.7])
