@@ -1065,7 +1065,7 @@ class _LoadEstimatorCore(LeafSystem):
         self.prior_variance_parameter = self.DeclareNumericParameter(BasicVector(prior_var))
         self.sigma_parameter = self.DeclareNumericParameter(BasicVector([float(sigma)]))
         self._prior_terms = self.DeclareCacheEntry(
-            "prior mean, prior information and sigma^2",
+            "prior mean x information, prior information and 1 / sigma^2",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_prior_terms),
             prerequisites_of_calc={self.all_parameters_ticket()})
         self.gear_input = self.DeclareVectorInputPort("gear_state", 2 * N)
@@ -1218,9 +1218,11 @@ class _LoadEstimatorCore(LeafSystem):
             M0[:], rows[7] = self._constant_part0
         np.subtract(Mk, M0, out=M1)
         np.subtract(rk, rows[7], out=rows[8])
-        v = theta_dot.reshape(B, n, 1)
-        np.matmul(M0, v, out=rows[5].reshape(B, n, 1))
-        np.matmul(M1, v, out=rows[6].reshape(B, n, 1))
+        # p = M dtheta/dt per arm: np.vecdot over the block rows (a fraction of a stacked
+        # matmul's cost for n x n blocks)
+        v = theta_dot.reshape(B, 1, n)
+        np.vecdot(M0, v, out=rows[5].reshape(B, n))
+        np.vecdot(M1, v, out=rows[6].reshape(B, n))
         A, b = new[1:1 + B], new[1 + B:1 + 2 * B]  # views: updated in place
         if count > 0 and self.ignore_before_s + 1e-9 < t:
             old, M0_old, M1_old = self._views(x)
@@ -1229,30 +1231,31 @@ class _LoadEstimatorCore(LeafSystem):
             np.add(rows, old, out=inc_sum[1])
             y, phi = np.einsum("okrj,krj->oj", self._linear_weights(general), inc_sum)
             # int dM/dt dtheta/dt dt as [M] times the mean velocity
-            v_mean = (0.5 * inc_sum[1, 4]).reshape(B, n, 1)
-            phi -= ((M1 - M1_old) @ v_mean).ravel()
+            v_mean = (0.5 * inc_sum[1, 4]).reshape(B, 1, n)
+            phi -= np.vecdot(M1 - M1_old, v_mean).ravel()
             if general:
-                y += ((M0 - M0_old) @ v_mean).ravel()
+                y += np.vecdot(M0 - M0_old, v_mean).ravel()
             else:  # dM0 = 0: only the constant int(c0 - g0) dt is left of the load-free part
                 y -= self._integral0
             # the sums over each arm's joints
             phi, y = phi.reshape(B, n), y.reshape(B, n)
-            A += np.einsum("ij,ij->i", phi, phi)
-            b += np.einsum("ij,ij->i", phi, y)
+            A += np.vecdot(phi, phi)
+            b += np.vecdot(phi, y)
         new[0] = count + 1
         new[-2 * B:-B], new[-B:] = self._posterior(context, A, b)
 
     def _posterior(self, context, A, b):
         """(estimate, variance) from the sums A = sum |phi|^2, b = sum phi . y and the prior."""
-        prior, info0, s2 = self._prior_terms.Eval(context)
-        info = info0 + A / s2
-        return (prior * info0 + b / s2) / info, 1.0 / info
+        prior_info, info0, inv_s2 = self._prior_terms.Eval(context)
+        info = info0 + A * inv_s2
+        return (prior_info + b * inv_s2) / info, 1.0 / info
 
     def _calc_prior_terms(self, context, value) -> None:
+        """(prior mean x prior information, prior information, 1 / sigma^2)."""
         p = context.get_numeric_parameter
-        value.set_value((p(self.prior_parameter).get_value().copy(),
-                         1.0 / p(self.prior_variance_parameter).get_value(),
-                         p(self.sigma_parameter).get_value()[0] ** 2))
+        info0 = 1.0 / p(self.prior_variance_parameter).get_value()
+        value.set_value((p(self.prior_parameter).get_value() * info0, info0,
+                         1.0 / p(self.sigma_parameter).get_value()[0] ** 2))
 
     def _calc_load(self, context, output):
         output.SetFromVector(context.get_discrete_state(0).get_value()[-2 * self.n_arms:
