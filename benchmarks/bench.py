@@ -1,6 +1,6 @@
 """Rollout throughput: the naive pydrake way vs the dmp_drake engine, in one run.
 
-    python benchmarks/bench.py [--json] [--workers N] [--naive 8] [--engine 2000] [--rounds 3]
+    python benchmarks/bench.py [--json] [--workers N] [--naive 8] [--engine 2000] [--rounds 3] [--pairs 15]
 
 Same as ``dmp-drake bench``.
 """

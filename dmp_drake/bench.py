@@ -43,16 +43,67 @@ def run_naive(batch, config, arm) -> tuple[np.ndarray, float]:
     return final, time.perf_counter() - t0
 
 
+_PAIRED: dict = {}  # per process: the engines of paired_times, by name and settings
+
+
+def _paired_in_worker(jobs, first: int) -> list[float]:
+    """Seconds of each ``(name, engine kwargs, batch)`` job, run back to back in this process
+    starting with job ``first`` (each job's RolloutEngine built once per process)."""
+    import pickle
+    from .engine import RolloutEngine
+    times = [0.0] * len(jobs)
+    for i in np.roll(np.arange(len(jobs)), -first):
+        name, kwargs, batch = jobs[i]
+        key = (name, pickle.dumps(kwargs))
+        if key not in _PAIRED:
+            _PAIRED[key] = RolloutEngine(**kwargs)
+        t0 = time.perf_counter()
+        _PAIRED[key].run(batch)
+        times[i] = time.perf_counter() - t0
+    return times
+
+
+def paired_times(jobs, *, rounds: int, workers: int, executor=None) -> np.ndarray:
+    """(rounds, workers, len(jobs)) seconds: in every round each worker runs every job once,
+    back to back (each round starting one job later), after an untimed round that builds the
+    engines. The ratio of two jobs within one worker and round cancels a drift of the
+    machine's speed over seconds, which the best rounds of separate long runs do not: the
+    two runs are a fraction of a second apart, in one process, with every worker busy."""
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from .engine import _die_with_parent
+    own = executor is None and workers > 1
+    if own:
+        executor = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"),
+                                       initializer=_die_with_parent, initargs=(os.getpid(),))
+    try:
+        def one_round(first):
+            if executor is None:
+                return [_paired_in_worker(jobs, first)]
+            futures = [executor.submit(_paired_in_worker, jobs, first) for _ in range(workers)]
+            return [f.result() for f in futures]
+        one_round(0)  # build every engine in every worker
+        return np.array([one_round(r % len(jobs)) for r in range(int(rounds))])
+    finally:
+        if own:
+            executor.shutdown()
+
+
 def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,
-          weights_path=None, executor=None, rounds: int = 3) -> dict:
+          weights_path=None, executor=None, rounds: int = 3, paired_rounds: int = 15) -> dict:
     """Throughput of the naive way and of the engines, in one run (see ``dmp-drake bench``).
 
-    The three engines are timed ``rounds`` times, interleaved (engine, in-loop, estimator;
-    each round starting one engine later), so a drift of the machine's speed reaches all three
-    alike: the rates are the best round of each, and each round's own ratios are recorded
-    beside them."""
-    if isinstance(rounds, bool) or int(rounds) != rounds or rounds < 1:
-        raise ValueError(f"rounds must be a whole number >= 1, got {rounds}")
+    The three engines are timed ``rounds`` times on ``n_engine`` rollouts, interleaved
+    (engine, in-loop, estimator; each round starting one engine later): the rates are the best
+    round of each, and each round's own ratios are recorded beside them. The estimator's time
+    ratio (issue 9's measure) is also timed in pairs (:func:`paired_times`: ``paired_rounds``
+    rounds, one bank of the same candidates per engine and worker, the two engines back to
+    back in each worker): ``online_estimator_time_ratio`` is the median of those pairs'
+    ratios, ``..._best_rounds`` the ratio of the long runs' best rounds."""
+    for name, value in (("rounds", rounds), ("paired_rounds", paired_rounds)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a whole number >= 1, got {value}")
     from .engine import ParallelEngine
     from .weights import display_path, load_weights
     weights = load_weights(weights_path, arm)
@@ -89,6 +140,13 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
         workers_used = engine.workers
         bank = engine.bank_size
         step = engine.local.time_step
+    # the pairs: one bank of the candidates per engine and worker, back to back
+    pair = big.take(slice(0, min(n_engine, bank)))
+    pair_hidden = hidden.take(slice(0, len(pair)))
+    pairs = paired_times([("in_loop", dict(open_loop=False, **kw), pair),
+                          ("estimator", dict(online=online, **kw), pair_hidden)],
+                         rounds=paired_rounds, workers=workers_used, executor=executor)
+    pair_ratios = (pairs[:, :, 1] / pairs[:, :, 0]).ravel()
     diff = np.linalg.norm(same.final_position_m - naive_final, axis=1)
     naive_rate = n_naive / naive_s
     engine_rate = n_engine / engine_s
@@ -103,7 +161,12 @@ def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: in
                                                         in_loop.final_position_m))),
         # issue 9's measure: the load hidden, time per rollout over the DMP-in-the-loop engine's
         engine_online_estimator_rollouts_per_s=est_rate,
-        online_estimator_time_ratio=loop_rate / est_rate,
+        # issue 9's measure: the median of the paired ratios (and their quartiles)
+        online_estimator_time_ratio=float(np.median(pair_ratios)),
+        online_estimator_time_ratio_quartiles=np.percentile(pair_ratios, [25, 75]).tolist(),
+        online_estimator_time_ratio_pairs=pair_ratios.tolist(),
+        paired_rounds=int(paired_rounds), paired_rollouts=len(pair),
+        online_estimator_time_ratio_best_rounds=loop_rate / est_rate,
         rounds=int(rounds),
         # each round's estimator / in-loop and in-loop / GearTable time, and their medians
         online_estimator_time_ratio_per_round=(times[:, 2] / times[:, 1]).tolist(),

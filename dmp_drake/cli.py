@@ -265,6 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--rounds", type=_bounded_int(1, 20), default=3,
                     help="timed rounds of the engines, interleaved (best of them, and each "
                          "round's ratios)")
+    be.add_argument("--pairs", type=_bounded_int(1, 100), default=15,
+                    help="rounds of the paired timing of the online estimator against the "
+                         "DMP systems in the loop (one bank each, back to back per worker; "
+                         "its median ratio is the reported one)")
     _add_weights(be)
     be.add_argument("--training", action="store_true",
                     help="instead: training against the engine on the same rollouts (the "
@@ -618,7 +622,7 @@ def cmd_bench(args) -> int:
     try:
         r = bench(load_model(args.model), n_naive=args.naive, n_engine=args.engine,
                   workers=workers, executor=executor, seed=args.seed, weights_path=args.weights,
-                  rounds=args.rounds)
+                  rounds=args.rounds, paired_rounds=args.pairs)
     finally:
         close()
     if args.json:
@@ -642,11 +646,14 @@ def cmd_bench(args) -> int:
         print(f"GearTable engine / DMP systems in the loop: {r['open_loop_speedup']:.2f}x, "
               f"terminal positions differ by {r['open_loop_max_difference_m']:.1g} m")
         per_round = " / ".join(f"{v:.2f}" for v in r["online_estimator_time_ratio_per_round"])
+        q1, q3 = r["online_estimator_time_ratio_quartiles"]
         print(f"online estimator: {r['online_estimator_time_ratio']:.2f}x the time of the DMP "
-              f"systems in the loop (issue 9's target <= 1.5x; rounds {per_round}, median "
-              f"{r['online_estimator_time_ratio_median']:.2f}x); max error at T "
-              f"{1e3 * r['online_estimator_max_error_m']:.3f} mm, load estimate within "
-              f"{r['online_estimator_max_load_error_kg']:.4f} kg")
+              f"systems in the loop (issue 9's target <= 1.5x; median of "
+              f"{len(r['online_estimator_time_ratio_pairs'])} paired runs, quartiles "
+              f"{q1:.2f}-{q3:.2f}x; best rounds of the long runs "
+              f"{r['online_estimator_time_ratio_best_rounds']:.2f}x, rounds {per_round}); max "
+              f"error at T {1e3 * r['online_estimator_max_error_m']:.3f} mm, load estimate "
+              f"within {r['online_estimator_max_load_error_kg']:.4f} kg")
     return 0 if r["agree"] else 1
 
 

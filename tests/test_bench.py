@@ -50,3 +50,30 @@ def test_bench_training_prints_a_line_per_stage_and_loop(capsys, monkeypatch):
 def test_training_options_need_training(capsys):
     assert main(["bench", "--updates", "2"]) == 2
     assert "--updates only applies with --training" in capsys.readouterr().err
+
+
+def test_paired_times_runs_every_job_in_every_worker_and_round():
+    """Each worker runs each job once per round, back to back, after an untimed round that
+    builds the engines; the two engines' outcomes are the engines' own."""
+    import dmp_drake.bench as bench_module
+    from dmp_drake.bench import candidates, paired_times
+    from dmp_drake.diagram import OnlineOptions
+    from dmp_drake.engine import Batch, RolloutEngine
+    from dmp_drake.weights import load_weights
+    w = load_weights(None, ARM)
+    batch = candidates(w, 5, 1)
+    hidden = Batch(batch.goals_m, batch.loads_kg, batch.f1, np.zeros_like(batch.f2))
+    kw = dict(arm=ARM, config=w.config, hold_s=0.0)
+    online = OnlineOptions.from_weights(w, estimate_load=True, goal_switch=False)
+    jobs = [("in_loop", dict(open_loop=False, **kw), batch),
+            ("estimator", dict(online=online, **kw), hidden)]
+    t = paired_times(jobs, rounds=3, workers=2)
+    assert t.shape == (3, 2, 2) and np.all(t > 0) and np.all(np.isfinite(t))
+    bench_module._PAIRED.clear()
+    t1 = paired_times(jobs, rounds=2, workers=1)  # here, in this process
+    assert t1.shape == (2, 1, 2) and len(bench_module._PAIRED) == 2
+    built = next(e for (name, _), e in bench_module._PAIRED.items() if name == "estimator")
+    again = RolloutEngine(online=online, **kw).run(hidden)
+    np.testing.assert_array_equal(built.run(hidden).final_position_m, again.final_position_m)
+    with pytest.raises(ValueError, match="paired_rounds"):
+        bench_module.bench(ARM, paired_rounds=0)

@@ -88,7 +88,7 @@ def test_train_command_writes_weights_with_its_metadata(tmp_path):
 
 def test_bench_json_reports_both_ways_and_their_agreement():
     p = run("bench", "--json", "--naive", "2", "--engine", "100", "--workers", "1",
-            "--rounds", "2")
+            "--rounds", "2", "--pairs", "3")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout)
     for key in ("naive_rollouts_per_s", "engine_rollouts_per_s", "ratio", "max_abs_difference_m",
@@ -103,8 +103,14 @@ def test_bench_json_reports_both_ways_and_their_agreement():
     # the online engine with the load hidden reaches the goals and finds the loads (issue 9)
     assert r["online_estimator_max_error_m"] <= 2e-3
     assert r["online_estimator_max_load_error_kg"] <= 0.01
-    assert r["online_estimator_time_ratio"] == pytest.approx(
+    assert r["online_estimator_time_ratio_best_rounds"] == pytest.approx(
         r["engine_dmp_in_loop_rollouts_per_s"] / r["engine_online_estimator_rollouts_per_s"])
+    # the reported ratio: the median of the paired runs (3 rounds x 1 worker, one bank each)
+    pairs = r["online_estimator_time_ratio_pairs"]
+    assert r["paired_rounds"] == 3 and len(pairs) == 3 and r["paired_rollouts"] == 50
+    assert r["online_estimator_time_ratio"] == pytest.approx(float(np.median(pairs)))
+    q1, q3 = r["online_estimator_time_ratio_quartiles"]
+    assert min(pairs) <= q1 <= r["online_estimator_time_ratio"] <= q3 <= max(pairs)
     # two interleaved rounds: each round's ratio, and the median between their extremes
     per_round = r["online_estimator_time_ratio_per_round"]
     assert r["rounds"] == 2 and len(per_round) == 2 and len(r["open_loop_speedup_per_round"]) == 2
