@@ -48,7 +48,9 @@ _PAIRED: dict = {}  # per process: the engines of paired_times, by name and sett
 
 def _paired_in_worker(jobs, first: int) -> list[float]:
     """Seconds of each ``(name, engine kwargs, batch)`` job, run back to back in this process
-    starting with job ``first`` (each job's RolloutEngine built once per process)."""
+    starting with job ``first``; each job's RolloutEngine is built once per process and run
+    once untimed (its banks built, memos filled) before its first timed run, whichever
+    process the pool gives a task to."""
     import pickle
     from .engine import RolloutEngine
     times = [0.0] * len(jobs)
@@ -57,6 +59,7 @@ def _paired_in_worker(jobs, first: int) -> list[float]:
         key = (name, pickle.dumps(kwargs))
         if key not in _PAIRED:
             _PAIRED[key] = RolloutEngine(**kwargs)
+            _PAIRED[key].run(batch)
         t0 = time.perf_counter()
         _PAIRED[key].run(batch)
         times[i] = time.perf_counter() - t0
@@ -64,11 +67,13 @@ def _paired_in_worker(jobs, first: int) -> list[float]:
 
 
 def paired_times(jobs, *, rounds: int, workers: int, executor=None) -> np.ndarray:
-    """(rounds, workers, len(jobs)) seconds: in every round each worker runs every job once,
-    back to back (each round starting one job later), after an untimed round that builds the
-    engines. The ratio of two jobs within one worker and round cancels a drift of the
-    machine's speed over seconds, which the best rounds of separate long runs do not: the
-    two runs are a fraction of a second apart, in one process, with every worker busy."""
+    """(rounds, workers, len(jobs)) seconds: every round submits one task per worker, and a
+    task runs every job once, back to back in one process (each round starting one job
+    later); every engine is warm before it is timed (:func:`_paired_in_worker`). The ratio of
+    two jobs within one task cancels a drift of the machine's speed over seconds, which the
+    best rounds of separate long runs do not: the two runs are a fraction of a second apart,
+    in one process, with every worker busy. With ``workers=1`` and no executor the tasks run
+    here, and their engines are dropped at the end."""
     import multiprocessing as mp
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -83,11 +88,13 @@ def paired_times(jobs, *, rounds: int, workers: int, executor=None) -> np.ndarra
                 return [_paired_in_worker(jobs, first)]
             futures = [executor.submit(_paired_in_worker, jobs, first) for _ in range(workers)]
             return [f.result() for f in futures]
-        one_round(0)  # build every engine in every worker
+        one_round(0)  # untimed: start the workers and build their engines
         return np.array([one_round(r % len(jobs)) for r in range(int(rounds))])
     finally:
         if own:
             executor.shutdown()
+        elif executor is None:
+            _PAIRED.clear()
 
 
 def bench(arm, *, n_naive: int = 8, n_engine: int = 2000, workers=None, seed: int = 0,

@@ -39,7 +39,8 @@ from .systems import (CanonicalSystem, DmpSystem, EncoderNoise, GoalIK, GoalSche
 DEFAULT_TIME_STEP_S = 0.01
 
 #: Period of the load estimator (and of the encoder model): a multiple of both steps of the
-#: engine's Richardson pair (10 and 20 ms), so both runs sample the arm at the same instants.
+#: engine's Richardson pair (10 and 20 ms) whose ticks Drake puts exactly on theirs, so both
+#: runs sample the arm at the same instants, on the plant's ticks (LoadEstimator).
 DEFAULT_ESTIMATOR_PERIOD_S = 0.04
 
 #: Prior variance of the identifier's m when the load is known (adapt without estimate_load).

@@ -716,7 +716,8 @@ class MixingCoefficients(LeafSystem):
 
     def load_hats(self, load_kg) -> np.ndarray:
         """(loads, L): the piecewise-linear hat functions of the load axis (eq. 8's load part)
-        at each of the finite ``load_kg`` (the caller checks them: a NaN gives zero hats).
+        at each of the finite ``load_kg`` (the caller checks them: a NaN gives NaN hats when
+        clamped, zeros when not).
         With ``clamp_load`` each hat is ``np.interp`` of its node's unit vector (the end
         nodes' values held outside); without, the end segments extend linearly."""
         m = np.asarray(load_kg, dtype=float).ravel()
@@ -834,8 +835,10 @@ def _arm_major(drive, drive_index, N: int):
 
 def _ticks_coincide(period_s: float, step_s: float, until_s: float) -> bool:
     """Whether Drake's periodic events of ``period_s`` (j period_s) fall exactly on those of
-    ``step_s`` (k step_s, k = j r) for every j up to ``until_s`` (False for an infinite one)."""
-    if not np.isfinite(until_s):
+    ``step_s`` (k step_s, k = j r) for every j up to ``until_s`` (False for an infinite one,
+    or beyond 10^6 periods)."""
+    n = until_s / period_s
+    if not np.isfinite(n) or n > 1e6:  # no end, or one too far to check: between the ticks
         return False
     r = _steps_per_period(period_s, step_s)
     j = np.arange(int(np.ceil(until_s / period_s)) + 2, dtype=float)
@@ -962,17 +965,25 @@ class LoadEstimator(Diagram):
     prior, and what ``variance_kg2`` reports). Hanging at rest, G1 = 0: the estimate leaves the
     prior only once the arm lifts the load.
 
-    Discrete, period ``period_s``: the first sample (t = 0) is stored, every later one
-    adds the period that ends at it, up to ``until_s`` (None: always).
+    Discrete, period ``period_s``: the first sample is stored, every later one adds the
+    period that ends at it, up to ``until_s`` (None: always).
 
-    **Structure.** A Diagram of two LeafSystems, wired inside, with the ports above:
-    ``hold_step_s`` given (a discrete plant of that step), a :class:`SpringImpulse` sums the
-    held spring impulse at every step, and the estimator proper, at every period's instant,
-    reads that sum with the sample of the same instant (both update then, from the same
-    state), so the estimate -- and the mixing and DMP that follow it -- change once per
-    period, not at every step, and only at the plant's ticks (no event of its own between
-    them). For a continuous gear (``hold_step_s=None``) the estimator samples its inputs at
-    the period and integrates the spring torque by the trapezoid.
+    **Structure.** A Diagram wired inside, with the ports above. ``hold_step_s`` given (a
+    discrete plant of that step): a :class:`SpringImpulse` (Drake integrators) keeps h sum of
+    the gear and drive states, and the estimator proper (a LeafSystem) reads those sums with
+    its other inputs at its samples, so the estimate -- and the mixing and DMP that follow
+    it -- change once per period, not at every step. Where Drake puts the period's ticks
+    j ``period_s`` exactly on the plant's ticks (j r) h up to ``until_s`` (40 ms over 10 or
+    20 ms steps) it samples on them, as the plant's own update does: the state at t_j and
+    the sums up to it, the estimate used from t_j + h. Otherwise (60 ms over 10 ms: an ulp
+    apart at some j; or no ``until_s``) it samples half a step after each tick, strictly
+    between the plant's ticks: the inputs then show the instant t_j + h (the state after
+    that tick's step and the sums up to it), so every window is one step later, the estimate
+    is used from t_j + h as well, and ``until_s`` / ``ignore_before_s`` apply to those
+    instants (the last window ends up to a period minus h before ``until_s``). For a
+    continuous gear (``hold_step_s=None``) the estimator samples its inputs at the period and
+    integrates the spring torque by the trapezoid. The estimator keeps a scratch buffer per
+    system: one thread per system at a time (as Drake's Simulator runs it).
 
     **An external force is indistinguishable from load** in this equation: a push during the
     hold would be learnt as a heavier load, the mixing would raise f2 and the joint would look
@@ -1906,6 +1917,7 @@ class _ControllerBank:
         if order is not None:
             return M[np.ix_(order, order)][self.blocks], r[order]
         # the diagonal blocks of the fresh M as a view (one arm's block every n (1 + N)
-        # entries), a fraction of fancy indexing's cost
+        # entries), a fraction of fancy indexing's cost; np.ndarray refuses (loudly) a buffer
+        # that is not contiguous (Drake returns a fresh F-ordered matrix)
         n, (s0, s1) = self._n, M.strides
         return np.ndarray((M.shape[0] // n, n, n), float, M, 0, (n * (s0 + s1), s0, s1)), r

@@ -1,16 +1,16 @@
 """The DMP systems as they were before issue 9 (commit 6f9ddd1), frozen as the oracle of
 ``test_unconnected_goal_port_is_todays_dmp_bit_for_bit``, run beside today's on the same machine.
 Stored bits are not portable: the golden numbers an earlier session stored (same code, same
-pydrake and numpy) failed on another CPU (an AMD EPYC without AVX-512). Only its docstring and
-its import of ``equations`` (unchanged since, but for an added function) differ from the
-original."""
+pydrake and numpy) failed on another CPU (an AMD EPYC without AVX-512). With the equations of
+the same commit (legacy_equations_6f9ddd1.py) it shares no code with today's; only this
+docstring and the import of those equations differ from the original."""
 from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dmp_drake import equations as eq
+import legacy_equations_6f9ddd1 as eq
 
 
 class _FeatureMemo:

@@ -69,11 +69,23 @@ def test_paired_times_runs_every_job_in_every_worker_and_round():
             ("estimator", dict(online=online, **kw), hidden)]
     t = paired_times(jobs, rounds=3, workers=2)
     assert t.shape == (3, 2, 2) and np.all(t > 0) and np.all(np.isfinite(t))
-    bench_module._PAIRED.clear()
-    t1 = paired_times(jobs, rounds=2, workers=1)  # here, in this process
-    assert t1.shape == (2, 1, 2) and len(bench_module._PAIRED) == 2
-    built = next(e for (name, _), e in bench_module._PAIRED.items() if name == "estimator")
+    # here, in this process: the engines it builds are the engines' own, and dropped after
+    built = {}
+    original = bench_module._paired_in_worker
+
+    def spy(jobs_, first):
+        out = original(jobs_, first)
+        built.update({name: e for (name, _), e in bench_module._PAIRED.items()})
+        return out
+    bench_module._paired_in_worker = spy
+    try:
+        t1 = paired_times(jobs, rounds=2, workers=1)
+    finally:
+        bench_module._paired_in_worker = original
+    assert t1.shape == (2, 1, 2) and set(built) == {"in_loop", "estimator"}
+    assert not bench_module._PAIRED
     again = RolloutEngine(online=online, **kw).run(hidden)
-    np.testing.assert_array_equal(built.run(hidden).final_position_m, again.final_position_m)
+    np.testing.assert_array_equal(built["estimator"].run(hidden).final_position_m,
+                                  again.final_position_m)
     with pytest.raises(ValueError, match="paired_rounds"):
         bench_module.bench(ARM, paired_rounds=0)

@@ -109,8 +109,8 @@ def test_bench_json_reports_both_ways_and_their_agreement():
     pairs = r["online_estimator_time_ratio_pairs"]
     assert r["paired_rounds"] == 3 and len(pairs) == 3 and r["paired_rollouts"] == 50
     assert r["online_estimator_time_ratio"] == pytest.approx(float(np.median(pairs)))
-    q1, q3 = r["online_estimator_time_ratio_quartiles"]
-    assert min(pairs) <= q1 <= r["online_estimator_time_ratio"] <= q3 <= max(pairs)
+    assert r["online_estimator_time_ratio_quartiles"] == pytest.approx(
+        np.percentile(pairs, [25, 75]).tolist())
     # two interleaved rounds: each round's ratio, and the median between their extremes
     per_round = r["online_estimator_time_ratio_per_round"]
     assert r["rounds"] == 2 and len(per_round) == 2 and len(r["open_loop_speedup_per_round"]) == 2

@@ -354,6 +354,50 @@ def test_estimator_converges_between_the_ticks(arm, weights):
     assert np.max(out.error_m) <= 2e-3
 
 
+@pytest.mark.parametrize("model, hold_step_s, permuted", [
+    ("planar2", None, False),         # a continuous gear: trapezoid and end-slope rows
+    ("planar2", 0.01, True),          # the drive state in a plant order other than arm-major
+    ("planar2_heavy", 0.01, False),   # massive segments: the general load-free part
+    ("articulated3", 0.01, False),    # three joints per arm
+])
+def test_estimator_equals_its_previous_implementation(model, hold_step_s, permuted):
+    """Fed the same moving signals, today's LoadEstimator gives the estimates of the one it
+    replaced (commit fc897e1, tests/legacy_estimator_fc897e1.py: a Python spring sum latched
+    every step) in every branch of its update; until_s puts today's on the period's ticks."""
+    from pydrake.systems.primitives import Sine
+
+    import legacy_estimator_fc897e1 as before
+    arm = load_model(model)
+    N = 2 * arm.n_joints
+    perm = np.roll(np.arange(N), arm.n_joints) if permuted else None
+    kw = dict(n_arms=2, period_s=0.04, hold_step_s=hold_step_s, drive_index=perm)
+    if hold_step_s is not None:
+        kw["until_s"] = 2.0
+    b = DiagramBuilder()
+    ests = [b.AddNamedSystem(name, cls(arm, **kw)) for name, cls in
+            (("today", LoadEstimator), ("before", before.LoadEstimator))]
+    if hold_step_s is not None:
+        assert ests[0].estimator._lag == 0.0
+    assert (ests[0].estimator._constant_part0 is None) == (model == "planar2_heavy")
+    gear = b.AddSystem(Sine(np.full(2 * N, 0.3), np.linspace(1, 3, 2 * N),
+                            np.linspace(0, 1, 2 * N), 2 * N))
+    drive = b.AddSystem(Sine(np.full(2 * N, 0.25), np.linspace(1.1, 2.9, 2 * N),
+                             np.zeros(2 * N), 2 * N))
+    for est in ests:
+        b.Connect(gear.get_output_port(0), est.gear_input)
+        b.Connect(drive.get_output_port(0), est.drive_input)
+    sim = Simulator(b.Build())
+    sim.Initialize()
+    sim.AdvanceTo(1.0)
+    ctx = sim.get_context()
+    loads = [est.load_output.Eval(est.GetMyContextFromRoot(ctx)) for est in ests]
+    variances = [est.variance_output.Eval(est.GetMyContextFromRoot(ctx)) for est in ests]
+    prior = ests[1].default_prior[0]
+    assert np.min(np.abs(loads[1] - prior)) > 1e-3  # the data moved the estimate
+    np.testing.assert_allclose(loads[0], loads[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(variances[0], variances[1], rtol=1e-12)
+
+
 def test_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta) (Drake's gravity for m kg): y = m phi."""
     theta = np.array([-0.4, 1.1, 0.2, 0.7])
