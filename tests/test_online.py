@@ -267,25 +267,34 @@ def test_controller_bank_terms_both_ways(model, fast):
     assert np.max(np.abs(r - bank.terms(bank.ctx1, theta, theta_dot)[1])) <= 1e-13 * 10
 
 
+def _run_on_moving_signals(builder, estimators, size: int, t_s: float = 1.0):
+    """Feed every estimator the same sines as gear and drive states (``size`` each), build,
+    simulate to ``t_s``; the root context."""
+    from pydrake.systems.primitives import Sine
+    gear = builder.AddSystem(Sine(np.full(size, 0.3), np.linspace(1, 3, size),
+                                  np.linspace(0, 1, size), size))
+    drive = builder.AddSystem(Sine(np.full(size, 0.25), np.linspace(1.1, 2.9, size),
+                                   np.zeros(size), size))
+    for est in estimators:
+        builder.Connect(gear.get_output_port(0), est.gear_input)
+        builder.Connect(drive.get_output_port(0), est.drive_input)
+    sim = Simulator(builder.Build())
+    sim.Initialize()
+    sim.AdvanceTo(t_s)
+    return sim.get_context()
+
+
 def test_estimator_shortcut_for_a_constant_load_free_part_is_the_general_update(arm):
     """planar2's load-free part (rotor inertias) is constant, so the estimator skips it; fed the
     same moving signals, an estimator made to take the general update gives the same estimates."""
-    from pydrake.systems.primitives import Sine
     b = DiagramBuilder()
     ests = [b.AddNamedSystem(f"estimator{i}", LoadEstimator(arm, n_arms=2, period_s=0.04,
                                                              hold_step_s=0.01))
             for i in range(2)]
     ests[1].estimator._constant_part0 = None
     assert ests[0].estimator._constant_part0 is not None
-    gear = b.AddSystem(Sine(np.full(8, 0.3), np.linspace(1, 3, 8), np.linspace(0, 1, 8), 8))
-    drive = b.AddSystem(Sine(np.full(8, 0.25), np.linspace(1.1, 2.9, 8), np.zeros(8), 8))
-    for est in ests:
-        b.Connect(gear.get_output_port(0), est.gear_input)
-        b.Connect(drive.get_output_port(0), est.drive_input)
-    sim = Simulator(b.Build())
-    sim.Initialize()
-    sim.AdvanceTo(1.0)
-    loads = [est.load_output.Eval(est.GetMyContextFromRoot(sim.get_context())) for est in ests]
+    ctx = _run_on_moving_signals(b, ests, 8)
+    loads = [est.load_output.Eval(est.GetMyContextFromRoot(ctx)) for est in ests]
     assert np.max(np.abs(loads[0] - 0.45)) > 1e-3  # the data moved the estimate
     assert np.max(np.abs(loads[0] - loads[1])) <= 1e-12
 
@@ -364,8 +373,6 @@ def test_estimator_equals_its_previous_implementation(model, hold_step_s, permut
     """Fed the same moving signals, today's LoadEstimator gives the estimates of the one it
     replaced (commit fc897e1, tests/legacy_estimator_fc897e1.py: a Python spring sum latched
     every step) in every branch of its update; until_s puts today's on the period's ticks."""
-    from pydrake.systems.primitives import Sine
-
     import legacy_estimator_fc897e1 as before
     arm = load_model(model)
     N = 2 * arm.n_joints
@@ -379,17 +386,7 @@ def test_estimator_equals_its_previous_implementation(model, hold_step_s, permut
     if hold_step_s is not None:
         assert ests[0].estimator._lag == 0.0
     assert (ests[0].estimator._constant_part0 is None) == (model == "planar2_heavy")
-    gear = b.AddSystem(Sine(np.full(2 * N, 0.3), np.linspace(1, 3, 2 * N),
-                            np.linspace(0, 1, 2 * N), 2 * N))
-    drive = b.AddSystem(Sine(np.full(2 * N, 0.25), np.linspace(1.1, 2.9, 2 * N),
-                             np.zeros(2 * N), 2 * N))
-    for est in ests:
-        b.Connect(gear.get_output_port(0), est.gear_input)
-        b.Connect(drive.get_output_port(0), est.drive_input)
-    sim = Simulator(b.Build())
-    sim.Initialize()
-    sim.AdvanceTo(1.0)
-    ctx = sim.get_context()
+    ctx = _run_on_moving_signals(b, ests, 2 * N)
     loads = [est.load_output.Eval(est.GetMyContextFromRoot(ctx)) for est in ests]
     variances = [est.variance_output.Eval(est.GetMyContextFromRoot(ctx)) for est in ests]
     prior = ests[1].default_prior[0]
