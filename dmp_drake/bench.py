@@ -74,14 +74,11 @@ def paired_times(jobs, *, rounds: int, workers: int, executor=None) -> np.ndarra
     best rounds of separate long runs do not: the two runs are a fraction of a second apart,
     in one process, with every worker busy. With ``workers=1`` and no executor the tasks run
     here, and their engines are dropped at the end."""
-    import multiprocessing as mp
     import os
-    from concurrent.futures import ProcessPoolExecutor
-    from .engine import _die_with_parent
+    from .engine import _die_with_parent, fork_pool
     own = executor is None and workers > 1
     if own:
-        executor = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"),
-                                       initializer=_die_with_parent, initargs=(os.getpid(),))
+        executor = fork_pool(workers, _die_with_parent, (os.getpid(),))
     try:
         def one_round(first):
             if executor is None:
@@ -258,13 +255,11 @@ def training_bench(arm, *, workers=None, executor=None, updates: int = 3, protoc
     All runs share one worker pool, built and warmed first, so no run pays for starting
     workers or building bank Diagrams.
     """
-    import multiprocessing as mp
     import os
     import tempfile
-    from concurrent.futures import ProcessPoolExecutor
     from dataclasses import asdict
     from . import training
-    from .engine import ParallelEngine, _init_worker, check_workers
+    from .engine import ParallelEngine, _init_worker, check_workers, fork_pool
     from .weights import display_path, load_weights
     weights = load_weights(weights_path, arm)
     config = weights.config
@@ -276,9 +271,7 @@ def training_bench(arm, *, workers=None, executor=None, updates: int = 3, protoc
     workers = check_workers(workers) if own else int(workers or 1)
     train_kwargs = dict(arm=arm, config=config)  # what Trainer's ParallelEngine is given
     if own and workers > 1:
-        executor = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"),
-                                       initializer=_init_worker,
-                                       initargs=(train_kwargs, os.getpid()))
+        executor = fork_pool(workers, _init_worker, (train_kwargs, os.getpid()))
     cands = candidates(weights, n_engine, seed)
     result = dict(model=arm.name, workers=workers, protocol=protocol, updates=updates,
                   seed=seed, weights=display_path(weights.path), engine={}, training=[])

@@ -377,6 +377,14 @@ def _run_in_worker(batch: Batch, with_violations: bool, kwargs: dict) -> Outcome
     return _WORKER.engine.run(batch, with_violations=with_violations)
 
 
+def fork_pool(workers: int, initializer, initargs) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` fork-started processes, each set up by ``initializer``
+    (which should call :func:`_die_with_parent`, as :func:`_init_worker` does)."""
+    import multiprocessing as mp
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"),
+                               initializer=initializer, initargs=initargs)
+
+
 def available_cores() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else os.cpu_count() or 1)
@@ -424,10 +432,7 @@ class ParallelEngine:
         self.local = RolloutEngine(**engine_kwargs)
         self._own_executor = executor is None and self.workers > 1
         if self._own_executor:
-            import multiprocessing as mp
-            executor = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"),
-                                           initializer=_init_worker,
-                                           initargs=(engine_kwargs, os.getpid()))
+            executor = fork_pool(self.workers, _init_worker, (engine_kwargs, os.getpid()))
         self.executor = executor
 
     @property

@@ -897,15 +897,14 @@ class SpringImpulse(Diagram):
         """(3, N): the arm-major h sum of q, dq/dt and theta in a reading of ``integrals``."""
         N = self.N
         integrals = np.asarray(integrals)
-        theta = integrals[2 * N:3 * N] if self.drive_index is None else \
-            integrals[2 * N + self.drive_index]
+        theta = _arm_major(integrals[2 * N:], self.drive_index, N)[0]
         return np.concatenate([integrals[:2 * N], theta]).reshape(3, N)
 
     def impulse(self, before, after) -> np.ndarray:
         """(N,) the spring-damper impulse k ([Q] - [Theta]) + c [dQ/dt] between two readings
         of ``integrals``."""
-        return _held_impulse(self._k, self._c, self.sums(before).ravel(),
-                             self.sums(after).ravel())
+        q, dq, theta = self.sums(after) - self.sums(before)
+        return self._k * (q - theta) + self._c * dq
 
     def reset(self, context) -> None:
         """Restart the sums at 0 in this system's ``context`` (from the root:
@@ -913,13 +912,6 @@ class SpringImpulse(Diagram):
         for integrator in self.integrators:
             integrator.set_integral_value(
                 self.GetMutableSubsystemContext(integrator, context), np.zeros(2 * self.N))
-
-
-def _held_impulse(k, c, before, after) -> np.ndarray:
-    """k ([Q] - [Theta]) + c [dQ/dt] from two readings of SpringImpulse's ``integrals``."""
-    N = k.size
-    d = after - before
-    return k * (d[:N] - d[2 * N:]) + c * d[N:2 * N]
 
 
 class LoadEstimator(Diagram):
@@ -1049,6 +1041,7 @@ class _LoadEstimatorCore(LeafSystem):
     # two [M] v_mean terms
     _ROWS = ("Q", "dQ", "Theta", "theta", "theta_dot", "p0", "p1", "r0", "r1", "delta",
              "gear_v")
+    _ROW = {name: i for i, name in enumerate(_ROWS)}
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, sigma: float = 1e-3, drive_index=None,
@@ -1153,7 +1146,7 @@ class _LoadEstimatorCore(LeafSystem):
         rows, weighted per joint -- everything of the period's equations but the [M] v_mean
         terms and the constant int(c0 - g0) dt (see ``_update``)."""
         if general not in self._weights:
-            R = {name: i for i, name in enumerate(self._ROWS)}
+            R = self._ROW
             N = self._k.size
             W = np.zeros((2, 2, len(self._ROWS), N))
             P, h = self.period_s, self.hold_step_s
@@ -1212,28 +1205,28 @@ class _LoadEstimatorCore(LeafSystem):
         rows, M0, M1 = self._views(new)
         # this sample: inputs, then Drake's model terms (M1, r1 per kg: the 1 kg context
         # minus the load-free part)
+        R = self._ROW
         gear = self.gear_input.Eval(context)
         theta, theta_dot = _arm_major(self.drive_input.Eval(context), self.drive_index, N)
         if self.hold_step_s is not None:  # the SpringImpulse's sums, arm-major
             sums = self.integrals_input.Eval(context)
-            rows[:2] = sums[:2 * N].reshape(2, N)
-            rows[2] = sums[2 * N:3 * N] if self.drive_index is None else \
-                sums[2 * N + self.drive_index]
-        rows[3], rows[4], rows[10] = theta, theta_dot, gear[N:]
-        np.subtract(gear[:N], theta, out=rows[9])
+            rows[R["Q"]:R["Q"] + 2] = sums[:2 * N].reshape(2, N)  # Q, dQ
+            rows[R["Theta"]] = _arm_major(sums[2 * N:], self.drive_index, N)[0]
+        rows[R["theta"]], rows[R["theta_dot"]], rows[R["gear_v"]] = theta, theta_dot, gear[N:]
+        np.subtract(gear[:N], theta, out=rows[R["delta"]])
         general = self._constant_part0 is None
         Mk, rk = self._terms(self._ctx1, theta, theta_dot)
         if general:
-            M0[:], rows[7] = self._terms(self._ctx0, theta, theta_dot)
+            M0[:], rows[R["r0"]] = self._terms(self._ctx0, theta, theta_dot)
         else:
-            M0[:], rows[7] = self._constant_part0
+            M0[:], rows[R["r0"]] = self._constant_part0
         np.subtract(Mk, M0, out=M1)
-        np.subtract(rk, rows[7], out=rows[8])
+        np.subtract(rk, rows[R["r0"]], out=rows[R["r1"]])
         # p = M dtheta/dt per arm: np.vecdot over the block rows (a fraction of a stacked
         # matmul's cost for n x n blocks)
         v = theta_dot.reshape(B, 1, n)
-        np.vecdot(M0, v, out=rows[5].reshape(B, n))
-        np.vecdot(M1, v, out=rows[6].reshape(B, n))
+        np.vecdot(M0, v, out=rows[R["p0"]].reshape(B, n))
+        np.vecdot(M1, v, out=rows[R["p1"]].reshape(B, n))
         A, b = new[1:1 + B], new[1 + B:1 + 2 * B]  # views: updated in place
         if count > 0 and self.ignore_before_s + 1e-9 < t:
             old, M0_old, M1_old = self._views(x)
@@ -1242,7 +1235,7 @@ class _LoadEstimatorCore(LeafSystem):
             np.add(rows, old, out=inc_sum[1])
             y, phi = np.einsum("okrj,krj->oj", self._linear_weights(general), inc_sum)
             # int dM/dt dtheta/dt dt as [M] times the mean velocity
-            v_mean = (0.5 * inc_sum[1, 4]).reshape(B, 1, n)
+            v_mean = (0.5 * inc_sum[1, R["theta_dot"]]).reshape(B, 1, n)
             phi -= np.vecdot(M1 - M1_old, v_mean).ravel()
             if general:
                 y += np.vecdot(M0 - M0_old, v_mean).ravel()
