@@ -123,8 +123,9 @@ def _train(sub) -> None:
     tr.add_argument("--protocol", choices=("fast", "paper"), default="fast",
                     help="fast (2 f1 trials, 1 f2 trial per node), or paper: 20 trials x 100 "
                          "updates for f1 and each f2")
-    tr.add_argument("--only", choices=("all", "f1", "f2"), default="all",
-                    help="train f1, the f2 grid (needs --f1-from), or both")
+    tr.add_argument("--only", choices=("all", "f1", "f2", "fit"), default="all",
+                    help="train f1, the f2 grid (needs --f1-from), both, or only fit the nodes "
+                         "of --f2-from over the contexts (needs --fit-iterations)")
     tr.add_argument("--f1-from", metavar="PATH", help="take f1 from these weights (for --only f2)")
     tr.add_argument("--f1-from-demo", metavar="CSV",
                     help="start f1 from weights fitted to a demonstration: a CSV with header "
@@ -150,6 +151,17 @@ def _train(sub) -> None:
                      ("f2-trials", MAX_TRIALS), ("f2-updates", MAX_UPDATES)):
         tr.add_argument(f"--{what}", type=bounded_int(1, hi), metavar="N",
                         help=f"override the protocol's {what.replace('-', ' ')} (1..{hi})")
+    tr.add_argument("--fit-iterations", type=bounded_int(0, 100), default=0, metavar="N",
+                    help="after the f2 grid, N Gauss-Newton iterations fitting every node's "
+                         "residual together so that the mixture reaches the target at contexts "
+                         "between the nodes (docs/grid.md; default 0: no fit)")
+    tr.add_argument("--fit-points", type=bounded_int(2, 41), metavar="N",
+                    help="contexts per goal axis, evenly over the extent (default: 2 n + 1 "
+                         "for an axis of n nodes)")
+    tr.add_argument("--fit-loads", type=bounded_int(2, 41), default=3, metavar="N",
+                    help="contexts over the load range (default 3)")
+    tr.add_argument("--f2-from", metavar="PATH",
+                    help="with --only fit: the weights whose f1, grid and nodes are fitted")
     tr.add_argument("--optimizer", choices=("pi2", "pibb", "cmaes"), default="pi2",
                     help="the black-box optimiser of every run (pibb: total cost only; cmaes: "
                          "the cma package, ask/tell over the engine's batches)")

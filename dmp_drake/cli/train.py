@@ -90,6 +90,29 @@ def grid_from_args(args, arm):
         raise UsageError(f"--grid/--extent: {e}") from None
 
 
+def _fit_inputs(args, arm, grid, f1_init):
+    """(fit settings, grid, f1, node f2) of the Gauss-Newton stage, from --fit-* and, for
+    --only fit, --f2-from (its f1, grid and nodes)."""
+    from ..errors import UsageError
+    from ..learning.fit import FitSettings
+    from ..learning.weights import load_weights
+    fit = FitSettings(iterations=args.fit_iterations, points=args.fit_points or 0,
+                      loads=args.fit_loads)
+    if args.only == "f1" and fit.iterations:
+        raise UsageError("--fit-iterations fits the f2 grid: not with --only f1")
+    if args.f2_from and args.only != "fit":
+        raise UsageError("--f2-from goes with --only fit")
+    if args.only != "fit":
+        return fit, grid, f1_init, None, None
+    if not args.f2_from or not fit.iterations:
+        raise UsageError("--only fit needs --f2-from PATH and --fit-iterations N")
+    if grid is not None or args.f1_from or args.f1_from_demo:
+        raise UsageError("--only fit takes f1 and the grid from --f2-from: no --grid, "
+                         "--extent, --f1-from or --f1-from-demo")
+    source = load_weights(args.f2_from, arm)
+    return fit, source.grid, source.f1, source.f2, source.metadata
+
+
 def cmd_train(args) -> int:
     from ..arm.loading import load_model
     from ..io.provenance import command_line
@@ -98,19 +121,20 @@ def cmd_train(args) -> int:
     arm = load_model(args.model)
     proto = protocol_from_args(args)
     grid = grid_from_args(args, arm)
-    f1_init, f1_start = _f1_start(args, arm)
+    f1_init, f1_start = (None, None) if args.only == "fit" else _f1_start(args, arm)
+    fit, grid, f1_init, nodes_init, source = _fit_inputs(args, arm, grid, f1_init)
     pool, workers, close = executor(args)
     trainer = Trainer(proto, Path(args.out), arm=arm, name=args.name, seed=args.seed,
                       workers=workers, executor=pool, command=command_line(),
                       force=args.force, f1_start=f1_start,
                       checkpoint_every_s=args.checkpoint_every, grid=grid,
-                      mixing=args.mixing)
+                      mixing=args.mixing, fit=fit, source_metadata=source)
     args._interrupt_hint = (f"the checkpoint {trainer.checkpoint_path} keeps every finished "
                             "update: rerun with --resume to continue")
     t0 = time.perf_counter()
     try:
         weights = trainer.train(resume=args.resume, restart=args.restart, only=args.only,
-                                f1_init=f1_init)
+                                f1_init=f1_init, nodes_init=nodes_init)
     finally:
         close()
     meta = weights.metadata
@@ -127,11 +151,17 @@ def cmd_train(args) -> int:
                         rollouts=meta.get("training_rollouts"), seconds=round(seconds, 1),
                         **errors))
         return 0
-    print(f"wrote {display_path(weights.path)} and its .json ({arm.name}, {proto.name} protocol, "
+    protocol = (meta.get("protocol") or {}).get("name", proto.name)
+    print(f"wrote {display_path(weights.path)} and its .json ({arm.name}, {protocol} protocol, "
           f"seed {args.seed}, {weights.grid.n_nodes} f2 nodes mixed {weights.mixing}, "
           f"{meta.get('training_rollouts')} rollouts, {seconds:.0f} s)")
+    if meta.get("fit"):
+        last = meta["fit"]["history"][-1]
+        print(f"fit over {meta['fit']['contexts']} contexts ({meta['fit']['rollouts']} rollouts): "
+              f"max error at T {last['max_error_mm']:.3f} mm, at T + 1 s "
+              f"{last['max_hold_error_mm']:.3f} mm")
     if errors:
-        print(f"per node, the kept weights: error at T max {1e3 * errors['max_node_error_m']:.3f}"
+        print(f"per node, before any fit, the kept weights: error at T max {1e3 * errors['max_node_error_m']:.3f}"
               f" mm, median {1e3 * errors['median_node_error_m']:.3f} mm; at T + 1 s max "
               f"{1e3 * errors['max_node_hold_error_m']:.3f} mm")
     print(f"next: dmp-drake reproduce --model {args.model} --weights "

@@ -44,6 +44,7 @@ from ..errors import CheckpointError, OutputError, TrainingError, WriteError
 from ..io.files import NpzError, atomic_write, load_tree, save_tree
 from ..arm.model import ArmModel
 from ..core.grid import NodeGrid
+from .fit import FitSettings, MixtureFit
 from .lockstep import CHECKPOINT_EVERY_S, Job, run_lockstep
 from .optimizers import Optimizer, make_optimizer
 from .tasks import CostSampling, F1Task, F2Task, f1_training_cases, static_f2
@@ -103,6 +104,8 @@ class Trainer:
     f1_start: np.ndarray | None = None  # f1's starting point (e.g. fitted to a demonstration)
     checkpoint_every_s: float = CHECKPOINT_EVERY_S  # 0: after every update
     overlap: bool = True  # see run_lockstep; False: one engine.run per update, then the jobs
+    fit: FitSettings = field(default_factory=FitSettings)  # the Gauss-Newton stage after f2
+    source_metadata: dict | None = None  # only="fit": the metadata of the weights fitted
 
     def __post_init__(self):
         self.out_dir = Path(self.out_dir)
@@ -182,7 +185,7 @@ class Trainer:
         return dict(checkpoint_every_s=self.checkpoint_every_s, overlap=self.overlap)
 
     # -- checkpoints -------------------------------------------------------------------------
-    def inputs(self, only: str, f1_init: np.ndarray | None) -> dict:
+    def inputs(self, only: str, f1_init: np.ndarray | None, nodes_init=None) -> dict:
         """Everything that shapes the result; a checkpoint resumes only under equal inputs."""
         def sha(a):
             if a is None:
@@ -196,7 +199,9 @@ class Trainer:
                               loads_kg=list(self.grid.loads_kg),
                               extent=[list(e) for e in self.grid.extent]),
                     cost=tasks.cost_constants(), only=only, f1_source_sha256=f1_source,
-                    f1_start_sha256=sha(self.f1_start), name=self.name)
+                    f1_start_sha256=sha(self.f1_start), name=self.name,
+                    **(dict(fit=self.fit.record(), nodes_source_sha256=sha(nodes_init))
+                       if self.fit.iterations else {}))
 
     def _save_checkpoint(self, state: dict) -> None:
         """Write the checkpoint; on a full disk stop the run, the previous checkpoint intact."""
@@ -260,24 +265,29 @@ class Trainer:
 
     # -- main ----------------------------------------------------------------------------------
     def train(self, *, resume: bool = False, restart: bool = False, only: str = "all",
-              f1_init: np.ndarray | None = None,
+              f1_init: np.ndarray | None = None, nodes_init: np.ndarray | None = None,
               stop_after_updates: int | None = None) -> TrainedWeights | None:
         """Run the protocol. Returns the weights, or None if stopped early (checkpointed).
 
-        Holds an exclusive lock on ``out_dir`` while it runs. ``resume`` continues from the
-        checkpoint (which must exist and match the inputs); without it an existing checkpoint
-        is refused unless ``restart`` discards it.
+        ``only``: "all" (f1, then the f2 grid), "f1", "f2" (from ``f1_init``) or "fit" (only
+        the Gauss-Newton stage, from ``f1_init`` and the node f2 ``nodes_init``); with
+        ``fit.iterations`` the stage follows "all" and "f2" too. Holds an exclusive lock on
+        ``out_dir`` while it runs. ``resume`` continues from the checkpoint (which must exist
+        and match the inputs); without it an existing checkpoint is refused unless
+        ``restart`` discards it.
         """
         from ..io.files import OutputLock
-        if only not in ("all", "f1", "f2"):
-            raise TrainingError(f"only must be 'all', 'f1' or 'f2', got {only!r}")
+        if only not in ("all", "f1", "f2", "fit"):
+            raise TrainingError(f"only must be 'all', 'f1', 'f2' or 'fit', got {only!r}")
+        if only == "fit" and (nodes_init is None or f1_init is None or not self.fit.iterations):
+            raise TrainingError("only='fit' needs f1_init, nodes_init and fit iterations")
         with OutputLock(self.out_dir, what="train"):
             self._check_output(resume, restart)
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            return self._train(resume, only, f1_init, stop_after_updates)
+            return self._train(resume, only, f1_init, stop_after_updates, nodes_init)
 
-    def _train(self, resume, only, f1_init, stop_after_updates):
-        inputs = self.inputs(only, f1_init)
+    def _train(self, resume, only, f1_init, stop_after_updates, nodes_init=None):
+        inputs = self.inputs(only, f1_init, nodes_init)
         state = self._load_checkpoint(inputs) if resume else None
         t_start = time.perf_counter()
         with ParallelEngine(workers=self.workers, executor=self.executor, arm=self.arm,
@@ -297,11 +307,19 @@ class Trainer:
                                for n in self.grid.nodes()])
                 return self._finish(f1, f2, f1_curves, None, only, time.perf_counter() - t_start,
                                     engine=_engine_settings(engine))
-            jobs = self._train_f2(engine, inputs, state, f1, f1_curves, stop_after_updates)
-            if jobs is None:
-                return None
-            return self._finish_grid(f1, f1_curves, jobs, only, time.perf_counter() - t_start,
-                                     _engine_settings(engine))
+            if only == "fit" or (state is not None and state.get("phase") == "fit"):
+                nodes = dict(f2=nodes_init) if only == "fit" else state["nodes"]
+            else:
+                jobs = self._train_f2(engine, inputs, state, f1, f1_curves, stop_after_updates)
+                if jobs is None:
+                    return None
+                nodes = self._nodes(jobs)
+            if self.fit.iterations:
+                nodes = self._fit(engine, inputs, state, f1, f1_curves, nodes)
+            return self._finish(f1, np.asarray(nodes["f2"]), f1_curves, nodes.get("curves"),
+                                only, time.perf_counter() - t_start, node_costs=nodes.get(
+                                    "costs"), node_errors=nodes.get("errors"),
+                                engine=_engine_settings(engine), fit=nodes.get("fit"))
 
     def _train_f1(self, engine, inputs, state, stop_after_updates):
         """Stage 1: f1's trials; (the best f1, the curves), or None when stopped early."""
@@ -344,8 +362,8 @@ class Trainer:
                             stop_after=stop_after_updates, **self._loop_options())
         return jobs if done >= self.protocol.f2_updates else None
 
-    def _finish_grid(self, f1, f1_curves, jobs, only, seconds, engine) -> TrainedWeights:
-        """Each node's best trial's best update, its curve and its errors."""
+    def _nodes(self, jobs) -> dict:
+        """Each node's best trial's best update, its curve, cost and errors."""
         n_nodes = self.grid.n_nodes
         f2 = np.empty((n_nodes, self.arm.n_joints, self.config.n_f2))
         node_curves = []
@@ -353,19 +371,41 @@ class Trainer:
             best = min((j for j in jobs if j.key[1] == k), key=lambda j: j.best_cost)
             f2[k] = best.best_theta
             node_curves.append(best.curve)
-        return self._finish(f1, f2, f1_curves, np.array(node_curves), only, seconds,
-                            node_costs=[min(j.best_cost for j in jobs if j.key[1] == k)
-                                        for k in range(n_nodes)],
-                            node_errors=[_best_record(jobs, k) for k in range(n_nodes)],
-                            engine=engine)
+        return dict(f2=f2, curves=np.array(node_curves),
+                    costs=[min(j.best_cost for j in jobs if j.key[1] == k)
+                           for k in range(n_nodes)],
+                    errors=[list(_best_record(jobs, k)) for k in range(n_nodes)])
+
+    def _fit(self, engine, inputs, state, f1, f1_curves, nodes) -> dict:
+        """Stage 3: the Gauss-Newton fit of the node residuals over the contexts
+        (:mod:`dmp_drake.learning.fit`), checkpointed after every iteration."""
+        weights = TrainedWeights(f1=f1, f2=np.asarray(nodes["f2"]), grid=self.grid,
+                                 config=self.config, arm=self.arm)
+        fit = MixtureFit(weights, self.fit)
+        if state is not None and state.get("phase") == "fit" and state.get("fit"):
+            fit.load_state_dict(state["fit"])
+        pre = {k: v for k, v in nodes.items() if k != "fit"}
+
+        def save(f):
+            self._save_checkpoint(dict(inputs=inputs, phase="fit", f1=f1, f1_curves=f1_curves,
+                                       nodes=pre, fit=f.state_dict()))
+        save(fit)
+        fit.run(engine, on_iteration=save)
+        return dict(pre, f2=fit.node_f2(), fit=fit.record())
 
     def _finish(self, f1, f2, f1_curves, f2_curves, only, seconds, node_costs=None,
-                node_errors=None, engine=None) -> TrainedWeights:
+                node_errors=None, engine=None, fit=None) -> TrainedWeights:
+        source = self.source_metadata if only == "fit" else None
+        rollouts = (self.rollouts(only) if source is None else
+                    source.get("training_rollouts") or 0) + (fit or {}).get("rollouts", 0)
         meta = dict(
             model=self.arm.record(),
-            protocol=asdict(self.protocol), seed=self.seed, command=self.command,
+            protocol=asdict(self.protocol) if source is None else source.get("protocol"),
+            seed=self.seed if source is None else source.get("seed"), command=self.command,
             package_version=__version__, trained=only, training_seconds=round(seconds, 1),
-            training_rollouts=self.rollouts(only),
+            training_rollouts=rollouts, fit=fit, fitted_from=None if source is None else {
+                k: source.get(k) for k in ("command", "training_rollouts", "training_seconds",
+                                           "node_error_m", "node_hold_error_m")},
             engine=engine, node_best_cost=node_costs,
             node_error_m=None if node_errors is None else [e[0] for e in node_errors],
             node_hold_error_m=None if node_errors is None else [e[1] for e in node_errors],
