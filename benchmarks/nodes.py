@@ -1,7 +1,8 @@
 """Node count against accuracy: subsets of a trained grid's nodes, mixed plain and residual.
 
     python benchmarks/nodes.py [--model planar2] [--weights W] [--held-out 1000] [--seed 11]
-        [--workers N] [--cases NAME ...] [--extra NAME=PATH ...] --out docs/grid/M_nodes.json
+        [--workers N] [--cases NAME ...] [--extra NAME=PATH ...] [--fit-iterations N]
+        --out docs/grid/M_nodes.json
 
 Every node of a grid is trained alone from its warm start (PI2 at that goal and load, the
 exploration seeds shared by all nodes, f1 fixed), so a subset of a trained grid's nodes is what
@@ -10,7 +11,9 @@ rollouts times the nodes (from the weights' protocol; seconds scaled from the fu
 Each case is evaluated mixed ``multilinear`` (the paper's eq. 8) and ``residual`` (the static
 compensation exact plus the mixed node residuals) on the weights' evaluation grid and on
 ``--held-out`` goals and loads drawn uniformly over the extent (``--seed``); subsets keep the
-full grid's extent, so interior subsets extend linearly to its edges. ``--extra NAME=PATH``
+full grid's extent, so interior subsets extend linearly to its edges. ``--fit-iterations N``
+adds each case's residual nodes fitted together over the contexts between them
+(:mod:`dmp_drake.learning.fit`; "residual+fit", its rollouts counted). ``--extra NAME=PATH``
 adds separately trained weights (their own mixing and rollouts). Writes the JSON (strict, with
 provenance), a Markdown table and a figure beside it (same stem, .md and .png): max error at T
 and at T + 1 s against the number of trained nodes.
@@ -30,6 +33,7 @@ from dmp_drake.arm.loading import load_model
 from dmp_drake.core.grid import NodeGrid
 from dmp_drake.io.files import atomic_write, atomic_write_text, dumps_strict
 from dmp_drake.io.provenance import provenance
+from dmp_drake.learning.fit import FitSettings, MixtureFit
 from dmp_drake.learning.training import PROTOCOLS, Protocol, Trainer
 from dmp_drake.learning.weights import TrainedWeights, display_path, load_weights
 from dmp_drake.sim.parallel import ParallelEngine
@@ -53,6 +57,10 @@ CASES = {
         "x3 y2 z1 L2 (z = 0)": [[0, 3, 5], [0, 2], [1], [0, 1]],
     },
 }
+
+
+#: Figure colour per mixing.
+COLOURS = {"multilinear": "C0", "residual": "C3", "residual+fit": "C2"}
 
 
 def subset(weights: TrainedWeights, idx, mixing: str) -> TrainedWeights:
@@ -96,6 +104,25 @@ def measure(arm, weights, points, workers) -> dict:
             for k, s in part.items()}
 
 
+def fitted_row(arm, weights, name, idx, points, args) -> dict:
+    """The case's residual nodes fitted together over the contexts, measured like the others;
+    its rollouts are the case's (estimated) and the fit's (counted)."""
+    w = subset(weights, idx, "residual")
+    fit = MixtureFit(w, FitSettings(iterations=args.fit_iterations, points=args.fit_points))
+    t0 = time.perf_counter()
+    with ParallelEngine(workers=args.workers, arm=arm, config=w.config, hold_s=1.0) as e:
+        fit.run(e)
+    seconds = time.perf_counter() - t0
+    fitted = TrainedWeights(w.f1, fit.node_f2(), w.grid, w.config, dict(w.metadata), w.path,
+                            arm)
+    rollouts, trained_s = rollouts_of(weights, w.grid.n_nodes)
+    return dict(case=name, source=display_path(weights.path), nodes=w.grid.n_nodes,
+                mixing="residual+fit", training_rollouts=None if rollouts is None else
+                rollouts + fit.rollouts, training_seconds=None if trained_s is None else
+                trained_s + seconds, estimated=True, fit=fit.record(),
+                **measure(arm, fitted, points, args.workers))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="planar2")
@@ -106,6 +133,10 @@ def main(argv=None) -> int:
     p.add_argument("--cases", nargs="*", default=None, help="names of CASES (default: all)")
     p.add_argument("--mixings", nargs="+", default=["multilinear", "residual"])
     p.add_argument("--extra", nargs="*", default=(), metavar="NAME=PATH")
+    p.add_argument("--fit-iterations", type=int, default=0,
+                   help="also each case's residual nodes fitted together (learning.fit) with "
+                        "this many iterations, mixing 'residual+fit' (default 0: not)")
+    p.add_argument("--fit-points", type=int, default=0, help="fit contexts per goal axis")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     arm = load_model(args.model)
@@ -126,6 +157,9 @@ def main(argv=None) -> int:
                              training_seconds=seconds, estimated=True,
                              **measure(arm, w, points, args.workers)))
             print(_line(rows[-1], time.perf_counter() - t0), flush=True)
+        if args.fit_iterations:
+            rows.append(fitted_row(arm, weights, name, idx, points, args))
+            print(_line(rows[-1], 0.0), flush=True)
     for text in args.extra:
         name, _, path = text.partition("=")
         w = load_weights(path, arm)
@@ -171,6 +205,13 @@ def _line(r, seconds) -> str:
             f"{r['training_rollouts']} ({seconds:.0f} s)")
 
 
+def _scheme(row: dict) -> str:
+    """A row's mixing for the figure: "residual+fit" also for separately trained weights
+    whose training command fitted them."""
+    fitted = row.get("fit") or "--fit-iterations" in (row.get("command") or "")
+    return "residual+fit" if fitted and row["mixing"] == "residual" else row["mixing"]
+
+
 def figure(doc: dict, path: Path) -> None:
     """Max error (over the evaluation grid and the held-out draws) against trained nodes."""
     import matplotlib
@@ -180,16 +221,15 @@ def figure(doc: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True, constrained_layout=True)
     for ax, (key, label) in zip(axes, (("max_error_m", "at T"),
                                        ("max_hold_error_m", "at T + 1 s"))):
-        for mixing, marker in (("multilinear", "o"), ("residual", "s")):
+        for mixing, marker in (("multilinear", "o"), ("residual", "s"), ("residual+fit", "^")):
             for part, fill in (("grid", "full"), ("held_out", "none")):
-                rows = [r for r in doc["rows"] if r["mixing"] == mixing]
+                rows = [r for r in doc["rows"] if _scheme(r) == mixing]
                 if not rows:
                     continue
                 x = [r["nodes"] for r in rows]
                 y = [1e3 * max(r[part][key], 1e-6) for r in rows]
                 ax.scatter(x, y, marker=marker, facecolors=None if fill == "full" else "none",
-                           edgecolors="C0" if mixing == "multilinear" else "C3",
-                           color="C0" if mixing == "multilinear" else "C3",
+                           edgecolors=COLOURS[mixing], color=COLOURS[mixing],
                            label=f"{mixing}, {part.replace('_', '-')}")
         ax.axhline(0.5, color="k", ls=":", lw=1, label="0.5 mm")
         ax.set_xscale("log")
