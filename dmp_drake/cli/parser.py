@@ -158,17 +158,19 @@ def _train(sub) -> None:
     tr.add_argument("--fit-points", type=bounded_int(2, 41), metavar="N",
                     help="contexts per goal axis, evenly over the extent (default: 2 n + 1 "
                          "for an axis of n nodes)")
-    tr.add_argument("--fit-loads", type=bounded_int(2, 41), default=3, metavar="N",
+    tr.add_argument("--fit-loads", type=bounded_int(2, 41), metavar="N",
                     help="contexts over the load range (default 3)")
     tr.add_argument("--f2-from", metavar="PATH",
-                    help="with --only fit: the weights whose f1, grid and nodes are fitted")
+                    help="with --only fit: the weights whose f1, grid, DMP configuration and "
+                         "nodes are fitted (default --name: their stem + _fit)")
     tr.add_argument("--optimizer", choices=("pi2", "pibb", "cmaes"), default="pi2",
                     help="the black-box optimiser of every run (pibb: total cost only; cmaes: "
                          "the cma package, ask/tell over the engine's batches)")
     tr.add_argument("--episodic", action="store_true", help="the same as --optimizer pibb")
     add_mixing(tr, "how the weights mix f2 between nodes (recorded in them): residual, the "
-                   "static compensation exact plus the mixed node residuals (default), or "
-                   "multilinear, the paper's mixture of the node f2", default="residual")
+                   "static compensation exact plus the mixed node residuals (default; with "
+                   "--only fit: the mixing of --f2-from), or multilinear, the paper's mixture "
+                   "of the node f2")
     add_grid(tr)
     add_json(tr, "print one strict JSON object (the weights file, protocol, seed, errors) "
                  "instead of the text")

@@ -91,13 +91,15 @@ def grid_from_args(args, arm):
 
 
 def _fit_inputs(args, arm, grid, f1_init):
-    """(fit settings, grid, f1, node f2) of the Gauss-Newton stage, from --fit-* and, for
-    --only fit, --f2-from (its f1, grid and nodes)."""
+    """(fit settings, grid, f1, node f2, the source's weights) of the Gauss-Newton stage, from
+    --fit-* and, for --only fit, --f2-from (its f1, grid, configuration and nodes)."""
     from ..errors import UsageError
     from ..learning.fit import FitSettings
     from ..learning.weights import load_weights
+    if not args.fit_iterations and (args.fit_points or args.fit_loads):
+        raise UsageError("--fit-points and --fit-loads shape the fit: give --fit-iterations N")
     fit = FitSettings(iterations=args.fit_iterations, points=args.fit_points or 0,
-                      loads=args.fit_loads)
+                      loads=args.fit_loads or 3)
     if args.only == "f1" and fit.iterations:
         raise UsageError("--fit-iterations fits the f2 grid: not with --only f1")
     if args.f2_from and args.only != "fit":
@@ -110,7 +112,14 @@ def _fit_inputs(args, arm, grid, f1_init):
         raise UsageError("--only fit takes f1 and the grid from --f2-from: no --grid, "
                          "--extent, --f1-from or --f1-from-demo")
     source = load_weights(args.f2_from, arm)
-    return fit, source.grid, source.f1, source.f2, source.metadata
+    return fit, source.grid, source.f1, source.f2, source
+
+
+def training_mixing(args, source=None) -> str:
+    """--mixing, else residual for new trainings and the source's mixing for --only fit."""
+    if args.mixing:
+        return args.mixing
+    return "residual" if source is None else source.grid.mixing
 
 
 def cmd_train(args) -> int:
@@ -123,12 +132,17 @@ def cmd_train(args) -> int:
     grid = grid_from_args(args, arm)
     f1_init, f1_start = (None, None) if args.only == "fit" else _f1_start(args, arm)
     fit, grid, f1_init, nodes_init, source = _fit_inputs(args, arm, grid, f1_init)
+    name, mixing, extra = args.name, training_mixing(args, source), {}
+    if source is not None:  # --only fit: the source's configuration and stem
+        name = name or f"{Path(args.f2_from).stem}_fit"
+        extra = dict(config=source.config, source_metadata=dict(
+            source.metadata, path=display_path(source.path), mixing=source.grid.mixing))
     pool, workers, close = executor(args)
-    trainer = Trainer(proto, Path(args.out), arm=arm, name=args.name, seed=args.seed,
+    trainer = Trainer(proto, Path(args.out), arm=arm, name=name, seed=args.seed,
                       workers=workers, executor=pool, command=command_line(),
                       force=args.force, f1_start=f1_start,
                       checkpoint_every_s=args.checkpoint_every, grid=grid,
-                      mixing=args.mixing, fit=fit, source_metadata=source)
+                      mixing=mixing, fit=fit, **extra)
     args._interrupt_hint = (f"the checkpoint {trainer.checkpoint_path} keeps every finished "
                             "update: rerun with --resume to continue")
     t0 = time.perf_counter()
@@ -139,30 +153,32 @@ def cmd_train(args) -> int:
         close()
     meta = weights.metadata
     errors = {}
-    if meta.get("node_error_m"):
-        e = np.array(meta["node_error_m"], dtype=float)
-        hold = np.array(meta["node_hold_error_m"], dtype=float)
+    pre = "prefit_" if meta.get("fit") else ""  # the nodes' own errors, before any fit
+    if meta.get(f"{pre}node_error_m"):
+        e = np.array(meta[f"{pre}node_error_m"], dtype=float)
+        hold = np.array(meta[f"{pre}node_hold_error_m"], dtype=float)
         errors = dict(max_node_error_m=float(np.nanmax(e)), median_node_error_m=float(
             np.nanmedian(e)), max_node_hold_error_m=float(np.nanmax(hold)))
     seconds = time.perf_counter() - t0
+    protocol = (meta.get("protocol") or {}).get("name", proto.name)
     if args.json:
-        print_json(dict(weights=display_path(weights.path), protocol=proto.name, seed=args.seed,
+        print_json(dict(weights=display_path(weights.path), protocol=protocol, seed=meta["seed"],
                         model=arm.name, nodes=weights.grid.n_nodes, mixing=weights.mixing,
                         rollouts=meta.get("training_rollouts"), seconds=round(seconds, 1),
                         **errors))
         return 0
-    protocol = (meta.get("protocol") or {}).get("name", proto.name)
     print(f"wrote {display_path(weights.path)} and its .json ({arm.name}, {protocol} protocol, "
-          f"seed {args.seed}, {weights.grid.n_nodes} f2 nodes mixed {weights.mixing}, "
+          f"seed {meta['seed']}, {weights.grid.n_nodes} f2 nodes mixed {weights.mixing}, "
           f"{meta.get('training_rollouts')} rollouts, {seconds:.0f} s)")
     if meta.get("fit"):
-        last = meta["fit"]["history"][-1]
-        print(f"fit over {meta['fit']['contexts']} contexts ({meta['fit']['rollouts']} rollouts): "
-              f"max error at T {last['max_error_mm']:.3f} mm, at T + 1 s "
-              f"{last['max_hold_error_mm']:.3f} mm")
+        fit, last = meta["fit"], meta["fit"]["history"][-1]
+        print(f"fit over {fit['contexts']} contexts ({fit['rollouts']} rollouts): max error at "
+              f"T {fit['start_max_error_mm']:.3f} -> {last['max_error_mm']:.3f} mm, at T + 1 s "
+              f"{fit['start_max_hold_error_mm']:.3f} -> {last['max_hold_error_mm']:.3f} mm")
     if errors:
-        print(f"per node, before any fit, the kept weights: error at T max {1e3 * errors['max_node_error_m']:.3f}"
-              f" mm, median {1e3 * errors['median_node_error_m']:.3f} mm; at T + 1 s max "
+        print(f"per node{', before the fit' if pre else ''}, the kept weights: error at T max "
+              f"{1e3 * errors['max_node_error_m']:.3f} mm, median "
+              f"{1e3 * errors['median_node_error_m']:.3f} mm; at T + 1 s max "
               f"{1e3 * errors['max_node_hold_error_m']:.3f} mm")
     print(f"next: dmp-drake reproduce --model {args.model} --weights "
           f"{display_path(weights.path)}")

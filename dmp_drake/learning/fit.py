@@ -28,15 +28,15 @@ from __future__ import annotations
 
 import itertools
 import sys
+import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..errors import TrainingError
+from ..errors import CheckpointError, TrainingError
 from ..sim.engine import Batch
-from .tasks import VIOLATION_COST_PER_RAD
+from .tasks import MM, VIOLATION_COST_PER_RAD
 
-MM = 1e3
 #: The ridge beyond which no step is tried: the objective does not fall, the fit stops.
 MAX_RIDGE = 1e12
 
@@ -84,9 +84,10 @@ def fit_contexts(grid, settings: FitSettings) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_rollouts(grid, n_weights: int, settings: FitSettings) -> int:
-    """Rollouts of a fit whose every first step is kept: per iteration the contexts' base and
-    perturbed rollouts (n_weights + 1 each) and the step's evaluation (one each); every
-    refused step adds one evaluation per context."""
+    """Rollouts of a fit whose every first step is kept and which runs all its iterations: per
+    iteration the contexts' base and perturbed rollouts (n_weights + 1 each) and the step's
+    evaluation (one each). Each refused step adds one evaluation per context; a fit that stops
+    early (no step lowers the objective) runs fewer."""
     goals, _ = fit_contexts(grid, settings)
     return settings.iterations * len(goals) * (n_weights + 2)
 
@@ -100,17 +101,19 @@ class MixtureFit:
         if settings.iterations < 1:
             raise TrainingError("a fit needs at least one iteration")
         self.weights, self.settings = weights, settings
-        self.goals, self.loads = fit_contexts(weights.grid, settings)
-        self.b = weights.grid.coefficients_many(self.goals, self.loads)  # (J, K)
+        self.goals_m, self.loads_kg = fit_contexts(weights.grid, settings)
+        self.b = weights.grid.coefficients_many(self.goals_m, self.loads_kg)  # (J, K)
         if weights.mixing == "residual":
-            self.base = np.array([weights.static.f2(g, m) for g, m in zip(self.goals,
-                                                                           self.loads)])
+            self.base = np.array([weights.static.f2(g, m) for g, m in zip(self.goals_m,
+                                                                           self.loads_kg)])
             self.residuals = weights.residuals().copy()
         else:
-            self.base = np.zeros((len(self.loads),) + weights.f2.shape[1:])
+            self.base = np.zeros((len(self.loads_kg),) + weights.f2.shape[1:])
             self.residuals = weights.f2.copy()
         self.start_residuals = self.residuals.copy()
         self.rollouts = 0
+        self.seconds = 0.0
+        self.start: dict | None = None  # the largest errors before the first step
         self.history: list[dict] = []
 
     # -- one context batch ----------------------------------------------------------------------
@@ -120,9 +123,9 @@ class MixtureFit:
     def _run(self, engine, f2) -> tuple[np.ndarray, np.ndarray]:
         """(errors (J', 2 d) m, objective terms (J',) mm^2) of the rollouts of ``f2`` (J', n, M),
         the contexts repeated as often as ``f2`` has rows per context."""
-        reps = len(f2) // len(self.loads)
-        goals = np.repeat(self.goals, reps, axis=0)
-        out = engine.run(Batch(goals, np.repeat(self.loads, reps), self.weights.f1, f2))
+        reps = len(f2) // len(self.loads_kg)
+        goals = np.repeat(self.goals_m, reps, axis=0)
+        out = engine.run(Batch(goals, np.repeat(self.loads_kg, reps), self.weights.f1, f2))
         self.rollouts += len(f2)
         errors = np.concatenate([out.final_position_m - goals, out.hold_position_m - goals],
                                 axis=1)
@@ -166,10 +169,14 @@ class MixtureFit:
             return self.residuals
         ridge = self.history[-1]["next_ridge"] if self.history else self.settings.ridge
         for it in range(len(self.history), self.settings.iterations):
+            t0 = time.perf_counter()
             e0, jac, objective = self._jacobians(engine)
-            self._log(it, e0, objective, ridge, "linearised")
-            kept, used = None, ridge
+            if self.start is None:
+                self.start = {f"start_{k}": v for k, v in self._maxima(e0).items()}
+            self._log(it, e0)
+            kept, used, tried = None, ridge, ridge
             while kept is None and used <= MAX_RIDGE:
+                tried = used
                 trial = self.residuals + self._solve(e0, jac, used)
                 errors, terms = self._run(engine, self._f2(trial))
                 if np.all(np.isfinite(terms)) and terms.sum() < objective:
@@ -178,10 +185,11 @@ class MixtureFit:
                     used *= 10.0
             if kept is not None:
                 self.residuals, e0, objective = kept
-            ridge = max(used / 10.0, self.settings.ridge)  # the next iteration's first try
-            self.history.append(dict(iteration=it + 1, objective_mm2=objective, ridge=used,
+            ridge = max(tried / 10.0, self.settings.ridge)  # the next iteration's first try
+            self.history.append(dict(iteration=it + 1, objective_mm2=objective, ridge=tried,
                                      next_ridge=ridge, kept=kept is not None,
                                      **self._maxima(e0)))
+            self.seconds += time.perf_counter() - t0
             if on_iteration is not None:
                 on_iteration(self)
             if kept is None:  # no step lowers the objective: converged
@@ -194,10 +202,10 @@ class MixtureFit:
         return dict(max_error_mm=float(np.linalg.norm(e_mm[:, :d], axis=1).max()),
                     max_hold_error_mm=float(np.linalg.norm(e_mm[:, d:], axis=1).max()))
 
-    def _log(self, it, e0, objective, ridge, what) -> None:
+    def _log(self, it, e0) -> None:
         m = self._maxima(e0)
-        print(f"fit over {len(self.loads)} contexts: iteration {it + 1}/"
-              f"{self.settings.iterations} {what}, max error at T {m['max_error_mm']:.3f} mm, "
+        print(f"fit over {len(self.loads_kg)} contexts: iteration {it + 1}/"
+              f"{self.settings.iterations} linearised, max error at T {m['max_error_mm']:.3f} mm, "
               f"at T + hold {m['max_hold_error_mm']:.3f} mm, {self.rollouts} rollouts",
               file=sys.stderr, flush=True)
 
@@ -209,18 +217,25 @@ class MixtureFit:
 
     def record(self) -> dict:
         """What the weights' metadata keep of the fit."""
-        return dict(self.settings.record(), contexts=len(self.loads), rollouts=self.rollouts,
+        return dict(self.settings.record(), contexts=len(self.loads_kg), rollouts=self.rollouts,
+                    seconds=round(self.seconds, 1), **(self.start or {}),
                     history=list(self.history))
 
     # -- checkpoints ----------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return dict(residuals=self.residuals.copy(), rollouts=self.rollouts,
-                    history=list(self.history))
+                    seconds=self.seconds, start=self.start, history=list(self.history))
 
     def load_state_dict(self, state: dict) -> None:
-        residuals = np.array(state["residuals"], dtype=float)
+        try:
+            residuals = np.array(state["residuals"], dtype=float)
+            rollouts, seconds = int(state["rollouts"]), float(state["seconds"])
+            start = None if state["start"] is None else dict(state["start"])
+            history = [dict(h) for h in state["history"]]
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"the checkpoint's fit is corrupt ({e}); pass --restart") \
+                from None
         if residuals.shape != self.residuals.shape:
-            raise TrainingError("the checkpoint's fit holds another grid")
-        self.residuals = residuals
-        self.rollouts = int(state["rollouts"])
-        self.history = [dict(h) for h in state["history"]]
+            raise CheckpointError("the checkpoint's fit holds another grid; pass --restart")
+        self.residuals, self.rollouts, self.seconds = residuals, rollouts, seconds
+        self.start, self.history = start, history

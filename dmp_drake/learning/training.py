@@ -87,7 +87,8 @@ def weights_stem(protocol_name: str) -> str:
 
 @dataclass
 class Trainer:
-    """Trains f1 (phase 1) and the f2 grid (phase 2) with checkpoints."""
+    """Trains f1 (stage 1), the f2 grid (stage 2) and, with ``fit.iterations``, fits the grid's
+    nodes together (stage 3), with checkpoints."""
 
     protocol: Protocol
     out_dir: Path
@@ -122,6 +123,10 @@ class Trainer:
         self.weights_path = self.out_dir / f"{self.name}.npz"
 
     # -- phases ------------------------------------------------------------------------------
+    @property
+    def _stages(self) -> int:
+        return 3 if self.fit.iterations else 2
+
     def _sampling(self, engine) -> CostSampling:
         return CostSampling(engine.local.sample_period_s, engine.local.simulated_s,
                             self.protocol.cost_stride)
@@ -197,7 +202,9 @@ class Trainer:
                     model=self.arm.name, model_fingerprint=self.arm.fingerprint(),
                     grid=dict(goal_axes=[list(a) for a in self.grid.goal_axes],
                               loads_kg=list(self.grid.loads_kg),
-                              extent=[list(e) for e in self.grid.extent]),
+                              extent=[list(e) for e in self.grid.extent],
+                              # the fit's state is residuals: the mixing they are residuals of
+                              **(dict(mixing=self.grid.mixing) if self.fit.iterations else {})),
                     cost=tasks.cost_constants(), only=only, f1_source_sha256=f1_source,
                     f1_start_sha256=sha(self.f1_start), name=self.name,
                     **(dict(fit=self.fit.record(), nodes_source_sha256=sha(nodes_init))
@@ -308,7 +315,10 @@ class Trainer:
                 return self._finish(f1, f2, f1_curves, None, only, time.perf_counter() - t_start,
                                     engine=_engine_settings(engine))
             if only == "fit" or (state is not None and state.get("phase") == "fit"):
-                nodes = dict(f2=nodes_init) if only == "fit" else state["nodes"]
+                nodes = dict(f2=nodes_init) if only == "fit" else state.get("nodes")
+                if not isinstance(nodes, dict) or nodes.get("f2") is None:
+                    raise CheckpointError(f"checkpoint {self.checkpoint_path} is corrupt (no "
+                                          "nodes for the fit); pass --restart")
             else:
                 jobs = self._train_f2(engine, inputs, state, f1, f1_curves, stop_after_updates)
                 if jobs is None:
@@ -333,7 +343,7 @@ class Trainer:
             self._save_checkpoint(dict(inputs=inputs, phase="f1", update=done, jobs=states))
 
         done = run_lockstep(jobs, engine, self.protocol.f1_updates,
-                            desc=f"stage 1 of 2, f1 ({self._optimizer_name()})",
+                            desc=f"stage 1 of {self._stages}, f1 ({self._optimizer_name()})",
                             start_update=start, on_checkpoint=save,
                             stop_after=stop_after_updates, **self._loop_options())
         if done < self.protocol.f1_updates:
@@ -357,7 +367,7 @@ class Trainer:
                                        f1_curves=f1_curves, jobs=states))
 
         done = run_lockstep(jobs, engine, self.protocol.f2_updates,
-                            desc=f"stage 2 of 2, f2 grid ({self._optimizer_name()})",
+                            desc=f"stage 2 of {self._stages}, f2 grid ({self._optimizer_name()})",
                             start_update=start, on_checkpoint=save,
                             stop_after=stop_after_updates, **self._loop_options())
         return jobs if done >= self.protocol.f2_updates else None
@@ -396,20 +406,11 @@ class Trainer:
     def _finish(self, f1, f2, f1_curves, f2_curves, only, seconds, node_costs=None,
                 node_errors=None, engine=None, fit=None) -> TrainedWeights:
         source = self.source_metadata if only == "fit" else None
-        rollouts = (self.rollouts(only) if source is None else
-                    source.get("training_rollouts") or 0) + (fit or {}).get("rollouts", 0)
-        meta = dict(
-            model=self.arm.record(),
-            protocol=asdict(self.protocol) if source is None else source.get("protocol"),
-            seed=self.seed if source is None else source.get("seed"), command=self.command,
-            package_version=__version__, trained=only, training_seconds=round(seconds, 1),
-            training_rollouts=rollouts, fit=fit, fitted_from=None if source is None else {
-                k: source.get(k) for k in ("command", "training_rollouts", "training_seconds",
-                                           "node_error_m", "node_hold_error_m")},
-            engine=engine, node_best_cost=node_costs,
-            node_error_m=None if node_errors is None else [e[0] for e in node_errors],
-            node_hold_error_m=None if node_errors is None else [e[1] for e in node_errors],
-            created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+        meta = dict(model=self.arm.record(), command=self.command, package_version=__version__,
+                    trained=only, fit=fit, engine=engine,
+                    **self._cost_record(only, seconds, fit, source),
+                    **_node_record(node_costs, node_errors, prefit=fit is not None),
+                    created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
         weights = TrainedWeights(f1=f1, f2=f2, grid=self.grid, config=self.config, metadata=meta,
                                  arm=self.arm)
         try:  # the weights last: they mark the training done, the checkpoint goes after them
@@ -425,6 +426,23 @@ class Trainer:
             self.checkpoint_path.unlink()
         return weights
 
+    def _cost_record(self, only, seconds, fit, source) -> dict:
+        """Protocol, seed, rollouts and seconds of these weights: this training's, or for a fit
+        of existing weights (``source``, their metadata) theirs plus the fit's (None where the
+        source does not record them)."""
+        if source is None:
+            return dict(protocol=asdict(self.protocol), seed=self.seed,
+                        training_rollouts=self.rollouts(only) + (fit or {}).get("rollouts", 0),
+                        training_seconds=round(seconds, 1))
+        def plus(key, value):
+            return None if source.get(key) is None else round(source[key] + value, 1)
+        return dict(protocol=source.get("protocol"), seed=source.get("seed"),
+                    training_rollouts=plus("training_rollouts", fit["rollouts"]),
+                    training_seconds=plus("training_seconds", seconds),
+                    fitted_from={k: source.get(k) for k in (
+                        "path", "mixing", "command", "training_rollouts", "training_seconds",
+                        "node_error_m", "node_hold_error_m")})
+
     def _write_curves(self, f1_curves, f2_curves) -> None:
         """``NAME_curves.npz`` and ``NAME_learning_curves.png``, each replaced whole or not."""
         curves = {}
@@ -438,6 +456,16 @@ class Trainer:
         from ..viz.plots import plot_learning_curves
         plot_learning_curves(curves, self.out_dir / f"{self.name}_learning_curves.png",
                              loads_kg=self.grid.loads_kg)
+
+
+def _node_record(node_costs, node_errors, *, prefit: bool) -> dict:
+    """Each node's best PI2 cost and errors at T and T + hold; after a fit these are the
+    nodes' before it (``prefit_...``), not the fitted weights'."""
+    pre = "prefit_" if prefit else ""
+    return {f"{pre}node_best_cost": node_costs,
+            f"{pre}node_error_m": None if node_errors is None else [e[0] for e in node_errors],
+            f"{pre}node_hold_error_m": None if node_errors is None else
+            [e[1] for e in node_errors]}
 
 
 def _engine_settings(engine) -> dict:

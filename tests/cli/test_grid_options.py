@@ -6,7 +6,7 @@ import pytest
 
 from dmp_drake.arm.loading import load_model
 from dmp_drake.cli.parser import build_parser
-from dmp_drake.cli.train import grid_from_args
+from dmp_drake.cli.train import grid_from_args, training_mixing
 from dmp_drake.errors import UsageError
 
 ARM = load_model("planar2")
@@ -18,7 +18,7 @@ def _args(*argv):
 
 def test_grid_options_replace_the_named_axes_and_keep_the_extent():
     args = _args("--grid", "x=0.28,0.47", "--grid", "y=-0.035,0.035")
-    assert args.mixing == "residual"
+    assert training_mixing(args) == "residual"  # new trainings mix residual by default
     grid = grid_from_args(args, ARM)
     assert grid.goal_axes == ((0.28, 0.47), (-0.035, 0.035)) and grid.loads_kg == (0.3, 0.6)
     assert grid.extent == ((0.25, 0.5), (-0.05, 0.05), (0.3, 0.6)) and grid.n_nodes == 8

@@ -7,7 +7,7 @@ import pytest
 
 from dmp_drake.arm.loading import load_model
 from dmp_drake.core.grid import NodeGrid
-from dmp_drake.errors import TrainingError
+from dmp_drake.errors import CheckpointError, TrainingError
 from dmp_drake.learning.fit import FitSettings, MixtureFit, fit_contexts, fit_rollouts
 from dmp_drake.learning.weights import TrainedWeights
 from dmp_drake.sim.engine import Outcome
@@ -59,7 +59,7 @@ def _oracle(weights, fit, engine):
     """The ridge least-squares residuals: min sum_j |A_j f2_j + c_j|^2 (mm) + ridge |dR|^2."""
     rows, rhs = [], []
     k = weights.grid.n_nodes
-    for j, (g, m) in enumerate(zip(fit.goals, fit.loads)):
+    for j, (g, m) in enumerate(zip(fit.goals_m, fit.loads_kg)):
         a, c = engine.model(g, m)
         a, c = 1e3 * a, 1e3 * c
         base = fit.base[j].ravel() + np.tensordot(fit.b[j], fit.start_residuals, axes=1).ravel()
@@ -74,7 +74,7 @@ def _oracle(weights, fit, engine):
 def _objective(fit, engine, residuals):
     f2 = fit.base + np.tensordot(fit.b, residuals, axes=1)
     total = 0.0
-    for g, m, f in zip(fit.goals, fit.loads, f2):
+    for g, m, f in zip(fit.goals_m, fit.loads_kg, f2):
         a, c = engine.model(g, m)
         total += float(np.sum((1e3 * (a @ f.ravel() + c)) ** 2))
     return total
@@ -123,23 +123,62 @@ def test_the_fit_reaches_the_contexts_and_stops_when_no_step_lowers_the_objectiv
     assert errors == sorted(errors, reverse=True) and errors[-1] < 1e-3
 
 
+def _violating(fit, limit=2.0):
+    """Any f2 more than ``limit`` units from its context's start violates a joint limit."""
+    start = fit.base + np.tensordot(fit.b, fit.start_residuals, axes=1)
+
+    def violation(batch):
+        reps = len(batch.f2) // len(start)
+        far = np.abs(batch.f2 - np.repeat(start, reps, axis=0)).max(axis=(1, 2)) > limit
+        return np.where(far, 0.01, 0.0)
+    return start, violation
+
+
 def test_a_step_that_violates_a_joint_limit_is_refused_and_the_ridge_grows():
     w = _weights()
     fit = MixtureFit(w, FitSettings(iterations=1, points=3, loads=2, ridge=1e-6))
-    start = fit.base + np.tensordot(fit.b, fit.start_residuals, axes=1)
-
-    def violation(batch):  # an f2 more than 2 units from its context's start violates
-        reps = len(batch.f2) // len(start)
-        far = np.abs(batch.f2 - np.repeat(start, reps, axis=0)).max(axis=(1, 2)) > 2.0
-        return np.where(far, 0.01, 0.0)
+    start, violation = _violating(fit)
     fit.run(AffineEngine(24, offset_m=1e-3, violation=violation))
     h = fit.history[0]
-    assert h["ridge"] >= 1e-5  # the undamped step (tens of units) was refused at least once
+    moved = np.abs(fit.base + np.tensordot(fit.b, fit.residuals, axes=1) - start).max()
+    # the undamped step (tens of units) was refused; each try tenfold the ridge, until one
+    # small enough stayed inside the limit and lowered the objective
+    tries = int(round(np.log10(h["ridge"] / 1e-6))) + 1
+    assert h["kept"] and tries >= 2 and 0.0 < moved <= 2.0
+    assert h["next_ridge"] == pytest.approx(h["ridge"] / 10)
+    assert fit.rollouts == 18 * 25 + 18 * tries  # the Jacobians, then one pass per try
     free = MixtureFit(w, FitSettings(iterations=1, points=3, loads=2, ridge=1e-6))
     free.run(AffineEngine(24, offset_m=1e-3))
-    assert free.history[0]["ridge"] == 1e-6  # without the limit the first step is kept
-    moved = np.abs(fit.base + np.tensordot(fit.b, fit.residuals, axes=1) - start).max()
-    assert (h["kept"] and moved <= 2.0) or (not h["kept"] and moved == 0.0)
+    assert free.history[0]["ridge"] == 1e-6 and free.rollouts == 18 * 26  # kept at once
+
+
+def test_the_contexts_get_the_mixture_of_the_weights():
+    """What the fit rolls out at a context is the f2 the weights mix there (an independent
+    path: TrainedWeights.mixed_f2), for both mixings."""
+    for mixing in ("residual", "multilinear"):
+        w = _weights(mixing)
+        fit = MixtureFit(w, FitSettings(iterations=1, points=3, loads=3))
+        f2 = fit.base + np.tensordot(fit.b, fit.start_residuals, axes=1)
+        for j, (g, m) in enumerate(zip(fit.goals_m, fit.loads_kg)):
+            assert np.allclose(f2[j], w.mixed_f2(g, m), atol=1e-9)
+
+
+def test_a_diverged_context_stops_the_fit_and_a_foreign_checkpoint_is_refused():
+    w = _weights()
+
+    class Diverging(AffineEngine):
+        def run(self, batch):
+            out = super().run(batch)
+            out.ok[0] = False
+            return out
+    with pytest.raises(TrainingError, match="diverged"):
+        MixtureFit(w, FitSettings(iterations=1, points=2, loads=2)).run(Diverging(24))
+    fit = MixtureFit(w, FitSettings(iterations=1, points=2, loads=2))
+    state = fit.state_dict()
+    with pytest.raises(CheckpointError, match="another grid"):
+        fit.load_state_dict(dict(state, residuals=np.zeros((3, 2, 12))))
+    with pytest.raises(CheckpointError, match="corrupt"):
+        fit.load_state_dict({k: v for k, v in state.items() if k != "history"})
 
 
 def test_bad_settings_and_a_fit_without_iterations_are_refused():
@@ -151,17 +190,28 @@ def test_bad_settings_and_a_fit_without_iterations_are_refused():
         MixtureFit(_weights(), FitSettings())
 
 
-def test_a_checkpointed_fit_resumes_to_the_same_residuals():
+def test_a_checkpointed_fit_resumes_to_the_same_residuals_ridge_and_counts():
     w = _weights()
-    settings = FitSettings(iterations=3, points=3, loads=2, ridge=1.0)
+    settings = FitSettings(iterations=3, points=3, loads=2, ridge=1e-6)
+
+    def engine(fit):
+        return AffineEngine(24, offset_m=1e-3, violation=_violating(fit)[1])
     whole = MixtureFit(w, settings)
-    whole.run(AffineEngine(24, offset_m=1e-3))
+    whole.run(engine(whole))
+    assert whole.history[0]["ridge"] > settings.ridge  # a refused step: the ridge carries over
     states = []
     part = MixtureFit(w, settings)
-    part.run(AffineEngine(24, offset_m=1e-3), on_iteration=lambda f: states.append(
-        f.state_dict()))
+    part.run(engine(part), on_iteration=lambda f: states.append(f.state_dict()))
     resumed = MixtureFit(w, settings)
     resumed.load_state_dict(states[0])
-    resumed.run(AffineEngine(24, offset_m=1e-3))
+    resumed.run(engine(resumed))
     assert np.array_equal(resumed.residuals, whole.residuals)
     assert resumed.history == whole.history and resumed.rollouts == whole.rollouts
+    record = resumed.record()
+    assert record["start_max_error_mm"] > record["history"][-1]["max_error_mm"]
+    # a finished fit resumed runs nothing more
+    done = MixtureFit(w, settings)
+    done.load_state_dict(states[-1])
+    counting = engine(done)
+    done.run(counting)
+    assert counting.runs == 0 and np.array_equal(done.residuals, whole.residuals)

@@ -48,6 +48,10 @@ def test_train_only_fit_lowers_the_error_at_and_between_the_contexts(tmp_path, c
     assert meta["training_rollouts"] == source.metadata["training_rollouts"] + \
         meta["fit"]["rollouts"]
     assert meta["fitted_from"]["command"] == source.metadata["command"]
+    assert meta["fitted_from"]["mixing"] == "residual" == fitted.mixing
+    assert meta["training_seconds"] == pytest.approx(
+        source.metadata["training_seconds"] + meta["fit"]["seconds"], abs=0.2)
+    assert meta["prefit_node_error_m"] is None and "node_error_m" not in meta
     assert fitted.grid == source.grid and np.array_equal(fitted.f1, source.f1)
     # between the contexts: the centre of the extent and a point off the lattice
     mid = np.array([[0.375, 0.0], [0.31, 0.02]])
@@ -63,6 +67,7 @@ def test_train_only_fit_lowers_the_error_at_and_between_the_contexts(tmp_path, c
     (["--only", "fit", "--f2-from", NODES8, "--fit-iterations", "1", "--grid", "x=0.3,0.4"],
      "takes f1 and the grid"),
     (["--only", "fit", "--f2-from", NODES8, "--fit-iterations", "101"], "fit-iterations"),
+    (["--fit-points", "5"], "give --fit-iterations"),
 ])
 def test_bad_fit_options_are_one_line_and_exit_2(tmp_path, capsys, argv, words):
     with pytest.raises(SystemExit) as e:
@@ -74,6 +79,21 @@ def test_bad_fit_options_are_one_line_and_exit_2(tmp_path, capsys, argv, words):
     assert words in err[-1] and err[-1].startswith("dmp-drake")
     assert len(err) == 1 or err[0].startswith("usage:")
     assert not list(tmp_path.iterdir())
+
+
+def test_a_fit_keeps_the_mixing_of_the_weights_it_fits(tmp_path):
+    paper = str(models_dir() / "weights" / "paper_grid.npz")
+    code = cli.main(["train", "--model", "planar2", "--only", "fit", "--f2-from", paper,
+                     "--fit-iterations", "1", "--fit-points", "2", "--fit-loads", "2",
+                     "--out", str(tmp_path), "--workers", "2"])
+    assert code == 0
+    fitted = load_weights(tmp_path / "paper_grid_fit.npz", ARM)
+    meta = json.loads((tmp_path / "paper_grid_fit.json").read_text())
+    assert fitted.mixing == "multilinear" == meta["fitted_from"]["mixing"]
+    assert meta["training_rollouts"] is None  # the paper grid's file does not record its own
+    source = load_weights(paper, ARM)
+    goals, loads = fit_contexts(source.grid, FitSettings(iterations=1, points=2, loads=2))
+    assert _max_error(fitted, goals, loads)[0] < _max_error(source, goals, loads)[0]
 
 
 class _Interrupted(MixtureFit):
@@ -100,14 +120,18 @@ def test_an_interrupted_fit_resumes_to_the_same_weights(tmp_path, monkeypatch):
     resumed = trainer(tmp_path / "b").train(resume=True, only="fit", f1_init=source.f1,
                                             nodes_init=source.f2)
     assert np.array_equal(resumed.f2, whole.f2)
-    assert resumed.metadata["fit"] == whole.metadata["fit"]
+    timeless = [{k: v for k, v in w.metadata["fit"].items() if k != "seconds"}
+                for w in (resumed, whole)]
+    assert timeless[0] == timeless[1]
     assert not (tmp_path / "b" / "fast_grid.checkpoint.npz").exists()
     # a different fit setting does not resume that checkpoint's stage
     with monkeypatch.context() as m:
         m.setattr(training, "MixtureFit", _Interrupted)
         with pytest.raises(KeyboardInterrupt):
             trainer(tmp_path / "c").train(only="fit", f1_init=source.f1, nodes_init=source.f2)
-    other = Trainer(proto, tmp_path / "c", arm=ARM, grid=source.grid, workers=2,
-                    fit=FitSettings(iterations=3, points=2, loads=2))
-    with pytest.raises(training.CheckpointError, match="different settings"):
-        other.train(resume=True, only="fit", f1_init=source.f1, nodes_init=source.f2)
+    for other in (Trainer(proto, tmp_path / "c", arm=ARM, grid=source.grid, workers=2,
+                          fit=FitSettings(iterations=3, points=2, loads=2)),
+                  Trainer(proto, tmp_path / "c", arm=ARM, grid=source.grid, workers=2, fit=SMALL,
+                          mixing="multilinear")):  # its residuals are of residual mixing
+        with pytest.raises(training.CheckpointError, match="different settings"):
+            other.train(resume=True, only="fit", f1_init=source.f1, nodes_init=source.f2)
