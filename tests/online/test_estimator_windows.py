@@ -77,10 +77,11 @@ LOAD_ESTIMATOR_CASES = [
     (0.04, 0.2, 0.0, 0.5, 0.0, 5),
     # the period ending at ignore_before_s = 0.08 is left out: 0.12, 0.16, 0.2
     (0.04, 0.2, 0.08, 0.5, 0.0, 3),
-    # 60 ms over 10 ms: half a step after each tick, at 0.06 j + 0.005, and the limits apply to
-    # those instants: ignore_before_s = 0.12 keeps j = 2..8 (0.125-0.485)
+    # 60 ms over 10 ms: sampled half a step after each tick, at 0.06 j + 0.005, the inputs show
+    # the instant 0.06 j + 0.01, to which the limits apply: ignore_before_s = 0.12 keeps
+    # j = 2..8 (0.13-0.49)
     (0.06, None, 0.12, 0.5, 0.005, 7),
-    # until_s = 0.6 stops before the instant 0.605 (j = 10): j = 1..9
+    # until_s = 0.6 stops at the instant 0.61 (j = 10): j = 1..9
     (0.06, 0.6, 0.0, 1.0, 0.005, 9),
 ]
 
