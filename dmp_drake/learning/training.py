@@ -19,7 +19,8 @@ start, i.e. its residual from 0.
 Checkpoints: ``NAME.checkpoint.npz`` is written atomically (arrays as npz members, the rest as a
 JSON member; no pickle, see :mod:`dmp_drake.io.files`) every 30 s of a stage (``checkpoint_every_s``;
 0: after every update), at the end of f1, when a run stops early and when it is interrupted
-(Ctrl-C) or fails -- always the state after the last finished update, so no finished update is
+(Ctrl-C) or fails -- always the state after the last finished update (the fit stage,
+:mod:`dmp_drake.learning.fit`, after each of its iterations), so no finished update is
 lost unless the process is killed outright (then at most the last 30 s are). It records every
 input that shapes the result (protocol and budgets, seed, DMP configuration, grid, cost
 constants, the f1 it started from), and ``resume=True`` refuses a checkpoint whose inputs differ.
