@@ -1,0 +1,67 @@
+"""--adapt, load known against hidden, on a finer engine -> docs/sensors/known_vs_hidden_fine.json.
+
+The (sensor, mismatch) cells of docs/sensors/planar2.json where the known-load case ended worse
+at T + 1 s than the hidden-load one: each case's 1,430 rollouts on the engine's default (10 / 20
+ms Richardson pair, as measured there), then the worst WORST of each case (by hold error, their
+union) again at a 1.25 ms plant step without extrapolation, the same encoder seeds.
+
+    python benchmarks/sensors/known_vs_hidden_fine.py [WORST]
+"""
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np  # noqa: E402
+from measure import SENSORS, run, grid_of  # noqa: E402
+import measure  # noqa: E402
+from dmp_drake.arm.loading import load_model  # noqa: E402
+from dmp_drake.io.files import atomic_write_text, dumps_strict  # noqa: E402
+from dmp_drake.io.provenance import provenance  # noqa: E402
+from dmp_drake.learning.weights import load_weights  # noqa: E402
+from dmp_drake.sim.engine import Batch, RolloutEngine  # noqa: E402
+from dmp_drake.studies.checks import seeds  # noqa: E402
+from dmp_drake.studies.online import online_options  # noqa: E402
+arm = load_model("planar2"); w = load_weights(None, arm)
+G, L = grid_of(arm, w, False)
+#: (sensor, k scale, c scale) of the cells where the load known ended worse
+CELLS = [("exact", 0.9, 1.0), ("exact", 1.0, 1.2), ("14 bits", 1.0, 0.8), ("14 bits", 1.1, 1.0),
+         ("16 bits", 1.0, 1.2), ("16 bits", 1.1, 1.0), ("18 bits", 1.0, 0.8),
+         ("18 bits", 1.0, 1.2), ("1e-4 rad", 1.0, 0.8), ("3e-4 rad", 1.0, 0.8)]
+WORST = int(sys.argv[1]) if len(sys.argv) > 1 else 30
+H = 0.00125
+def case_name(unknown, k, c):
+    for name, v in measure.CASES.items():
+        if v == (unknown, True, k, c):
+            return name
+    raise KeyError((unknown, k, c))
+rows = []
+for sensor, k, c in CELLS:
+    t0 = time.time()
+    outs = {h: run(arm, w, G, L, sensor, case_name(h == "hidden", k, c), 2)
+            for h in ("known", "hidden")}
+    idx = np.array(sorted(set(np.argsort(-outs["known"].hold_error_m)[:WORST])
+                          | set(np.argsort(-outs["hidden"].hold_error_m)[:WORST])))
+    bits, noise, _ = SENSORS[sensor]
+    fine = {}
+    for h in ("known", "hidden"):
+        opts = online_options(w, unknown_load=h == "hidden", adapt=True, encoder_bits=bits,
+                              encoder_noise_rad=noise)
+        e = RolloutEngine(arm=arm, config=w.config, time_step=H, hold_s=1.0, online=opts,
+                          plant=arm.with_plant_scales(k, c), richardson=False)
+        b = Batch(G[idx], L[idx], w.f1, np.zeros((len(idx),) + w.f2.shape[1:]),
+                  seeds=seeds(0, len(G))[idx])
+        fine[h] = e.run(b)
+    row = dict(sensor=sensor, k_scale=k, c_scale=c, rollouts=len(G), rechecked=int(len(idx)),
+               engine_max_hold_error_m={h: float(outs[h].hold_error_m.max()) for h in outs},
+               engine_max_hold_error_m_on_rechecked={
+                   h: float(outs[h].hold_error_m[idx].max()) for h in outs},
+               fine_max_hold_error_m={h: float(fine[h].hold_error_m.max()) for h in fine},
+               fine_max_error_m={h: float(fine[h].error_m.max()) for h in fine},
+               seconds=round(time.time() - t0, 1))
+    rows.append(row)
+    print(json.dumps(row), flush=True)
+doc = dict(what=__doc__, plant_step_s=H, worst_per_case=WORST, rows=rows, provenance=provenance())
+out = Path(__file__).resolve().parents[2] / "docs" / "sensors" / "known_vs_hidden_fine.json"
+atomic_write_text(out, dumps_strict(doc, indent=1) + "\n")
