@@ -72,14 +72,12 @@ class FitSettings:
 
 
 def fit_contexts(grid, settings: FitSettings) -> tuple[np.ndarray, np.ndarray]:
-    """(goals (J, d) m, loads (J,) kg): the lattice over ``grid``'s extent (ends included)."""
-    axes = []
-    for (lo, hi), nodes in zip(grid.goal_extent, grid.goal_axes):
-        count = settings.points or 2 * len(nodes) + 1
-        axes.append(np.linspace(lo, hi, count) if hi > lo else np.array([lo]))
-    lo, hi = grid.load_range_kg
-    loads = np.linspace(lo, hi, settings.loads) if hi > lo else np.array([lo])
-    points = np.array(list(itertools.product(*axes, loads)))
+    """(goals (J, d) m, loads (J,) kg): the lattice over ``grid``'s extent (ends included; a
+    grid's extent is never of zero width)."""
+    axes = [np.linspace(lo, hi, settings.points or 2 * len(nodes) + 1)
+            for (lo, hi), nodes in zip(grid.goal_extent, grid.goal_axes)]
+    points = np.array(list(itertools.product(*axes, np.linspace(*grid.load_range_kg,
+                                                                  settings.loads))))
     return points[:, :-1].copy(), points[:, -1].copy()
 
 
@@ -151,13 +149,18 @@ class MixtureFit:
         jac = (errors[:, 1:] - e0[:, None]).transpose(0, 2, 1) / self.settings.step
         return e0, jac, float(terms.reshape(j, p + 1)[:, 0].sum())
 
-    def _solve(self, e0, jac, ridge) -> np.ndarray:
-        """The Gauss-Newton step dR (K, n, M) for the ridge ``ridge``."""
+    def _normal_equations(self, e0, jac) -> tuple[np.ndarray, np.ndarray]:
+        """(A^T A, -A^T e) of the linearised problem, A the errors' Jacobian with respect to
+        every node's residual (J 2 d x K P); once per linearisation, whatever the ridges tried."""
         j, d, p = jac.shape
         k = self.b.shape[1]
         a = np.einsum("jk,jdp->jdkp", self.b, jac).reshape(j * d, k * p)
-        lhs = a.T @ a + ridge * np.eye(k * p)
-        step = np.linalg.solve(lhs, -a.T @ e0.reshape(-1))
+        return a.T @ a, -a.T @ e0.reshape(-1)
+
+    def _solve(self, normal, ridge) -> np.ndarray:
+        """The Gauss-Newton step dR (K, n, M) for the ridge ``ridge``."""
+        ata, rhs = normal
+        step = np.linalg.solve(ata + ridge * np.eye(len(ata)), rhs)
         return step.reshape(self.residuals.shape)
 
     # -- the stage ------------------------------------------------------------------------------
@@ -174,10 +177,11 @@ class MixtureFit:
             if self.start is None:
                 self.start = {f"start_{k}": v for k, v in self._maxima(e0).items()}
             self._log(it, e0)
+            normal = self._normal_equations(e0, jac)
             kept, used, tried = None, ridge, ridge
             while kept is None and used <= MAX_RIDGE:
                 tried = used
-                trial = self.residuals + self._solve(e0, jac, used)
+                trial = self.residuals + self._solve(normal, used)
                 errors, terms = self._run(engine, self._f2(trial))
                 if np.all(np.isfinite(terms)) and terms.sum() < objective:
                     kept = (trial, MM * errors, float(terms.sum()))
