@@ -8,6 +8,18 @@ from pydrake.systems.framework import (BasicVector, LeafSystem)
 from ..core._parameters import _memo_by_value, _port_or_parameter
 
 
+
+def _goal_and_load(system, context):
+    """(goal, load) of a system with goal and load ports: each port's value, or the parameter
+    of the same name where the port is unconnected."""
+    return (_port_or_parameter(context, system.goal_input, system.goal_parameter),
+            _port_or_parameter(context, system.load_input, system.load_parameter))
+
+
+def _check_finite(load) -> None:
+    if not np.all(np.isfinite(load)):
+        raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
+
 class GoalSchedule(LeafSystem):
     """Task-space goals of a bank of ``n_arms`` arms that may switch once: output ``goal_m``.
 
@@ -177,11 +189,10 @@ class MixingCoefficients(LeafSystem):
         return hats
 
     def _calc_coefficients(self, context, output):
-        goal = _port_or_parameter(context, self.goal_input, self.goal_parameter)
-        load = _port_or_parameter(context, self.load_input, self.load_parameter)
+        goal, load = _goal_and_load(self, context)
+
         def compute():
-            if not np.all(np.isfinite(load)):
-                raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
+            _check_finite(load)
             # multilinear: b(g, m) at node (goal node, load node j) is the goal weight times
             # hat_j(m) (the load axis is the fastest in the node order); one product per load
             # node (numpy's broadcasting over a last axis of L = 2 is slower)
@@ -241,12 +252,10 @@ class StaticCompensationF2(LeafSystem):
         return _memo_by_value(self._goal_memo, goal, compute)
 
     def _calc_f2(self, context, output):
-        goal = _port_or_parameter(context, self.goal_input, self.goal_parameter)
-        load = _port_or_parameter(context, self.load_input, self.load_parameter)
+        goal, load = _goal_and_load(self, context)
 
         def compute():
-            if not np.all(np.isfinite(load)):
-                raise ValueError(f"load must be finite, got {np.asarray(load).tolist()}")
+            _check_finite(load)
             s0, s1 = self.affine_parts(goal)
             m = np.clip(load, *self._range)[:, None]
             return (s0 + m * s1).ravel()
