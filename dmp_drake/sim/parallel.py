@@ -151,9 +151,10 @@ class ParallelEngine:
             if abort:
                 for proc in list(getattr(self.executor, "_processes", {}).values()):
                     proc.kill()
-                self.executor.shutdown(wait=False, cancel_futures=True)
-            else:
-                self.executor.shutdown()
+            # Joined even on abort: the pool's manager thread, seeing the killed workers, closes
+            # its wake-up pipe; left running, it races the interpreter's exit hook writing to
+            # that pipe (an "Exception ignored ... Bad file descriptor" traceback on stderr).
+            self.executor.shutdown(wait=True, cancel_futures=abort)
             self.executor = None
 
     def __enter__(self):

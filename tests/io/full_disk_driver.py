@@ -30,7 +30,8 @@ def dmp(*args, wait=True):
 def step(p):
     return dict(rc=p.returncode, errors=[x for x in p.stderr.splitlines()
                                          if x.startswith("dmp-drake")],
-                traceback="Traceback" in p.stderr)
+                traceback="Traceback" in p.stderr,
+                stderr_tail=p.stderr[-4000:])
 
 
 def f2_update(path) -> int:

@@ -244,7 +244,7 @@ def test_a_real_full_tmpfs_stops_reproduce_and_train_and_nothing_is_lost(tmp_pat
     r = json.loads((out / "report.json").read_text())
     assert r["first"]["rc"] == 0 and r["free_before_second_bytes"] <= 40 * 1024
     # reproduce: one line, the previous set byte for byte, nothing left beside it
-    assert r["second"]["rc"] == 2 and not r["second"]["traceback"]
+    assert r["second"]["rc"] == 2 and not r["second"]["traceback"], r["second"]["stderr_tail"]
     assert r["second"]["errors"] == [f"dmp-drake: error: cannot write the results into "
                                      f"{disk / 'res'}: No space left on device; {disk / 'res'} "
                                      "keeps its previous complete set"]
@@ -254,7 +254,7 @@ def test_a_real_full_tmpfs_stops_reproduce_and_train_and_nothing_is_lost(tmp_pat
         p.name for p in (out / "before").iterdir())
     assert r["left_beside"] == ["filler", "res"]  # no temporary folder, no lock
     # train: one line, a complete checkpoint at or after the fill, then bit-identical
-    assert r["train"]["rc"] == 2 and not r["train"]["traceback"], r["train"]
+    assert r["train"]["rc"] == 2 and not r["train"]["traceback"], r["train"]["stderr_tail"]
     assert len(r["train"]["errors"]) == 1 and "No space left on device" in r["train"]["errors"][0]
     assert 1 <= r["f2_update_at_fill"] <= r["f2_update_after_failure"] < 8
     assert load_tree(out / "checkpoint_after_failure.npz")["phase"] == "f2"

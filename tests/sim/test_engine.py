@@ -51,6 +51,28 @@ def test_process_pool_equals_in_process(engine, arm):
     np.testing.assert_array_equal(par.final_position_m, seq.final_position_m)
 
 
+def test_an_error_mid_batch_kills_the_workers_and_joins_the_pools_threads(arm):
+    """Leaving the ``with`` on an exception kills the workers and waits for the pool's manager
+    thread: one left running closes its wake-up pipe while the interpreter's exit hook writes
+    to it, a stray traceback after the error's one line."""
+    b = batch(arm)
+    big = Batch(np.tile(b.goals_m, (200, 1)), np.tile(b.loads_kg, 200),
+                np.tile(b.f1, (200, 1, 1)), np.tile(b.f2, (200, 1, 1)))
+    with pytest.raises(RuntimeError, match="stop here"):
+        with ParallelEngine(workers=2, arm=ARM, hold_s=1.0) as pe:
+            pool = pe.executor
+            chunks = pe.submit(big)
+            procs = list(pool._processes.values())
+            raise RuntimeError("stop here")
+    assert pe.executor is None and len(procs) == 2
+    assert not any(p.is_alive() for p in procs)
+    assert [p.exitcode for p in procs] == [-9, -9]  # killed, not left to finish the batch
+    assert not any(t.name.startswith(("ExecutorManagerThread", "QueueFeederThread"))
+                   and t.is_alive() for t in __import__("threading").enumerate())
+    assert not all(f.done() and not f.cancelled() and f.exception() is None
+                   for _, _, f in chunks)
+
+
 def test_nan_weights_and_divergent_rollouts_are_contained(engine, arm):
     b = batch(arm)
     clean = engine.run(b)
