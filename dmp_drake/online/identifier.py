@@ -28,6 +28,9 @@ class PlantIdentifier(WindowedMomentum):
     x = (m, k_1..k_n, c_1..c_n): Gaussian posterior from the prior N(x0, P0) and row errors
     N(0, sigma^2) -- information Lambda = P0^-1 + sum H^T H / sigma^2, x_hat = Lambda^-1
     (P0^-1 x0 + sum H^T d / sigma^2), computed in coordinates scaled by x0 (all O(1)).
+    The integrals of the model terms (r = C - tau_g and dM/dt theta') are the quadratics'
+    through the period's ends and the sample before it (the first period: the trapezoid), so
+    the rows' error is O(period^3), not the trapezoid's O(period^2): k is read off them.
 
     **Identifiability.** At rest q - theta = G(theta, m) / k, i.e. k_j delta_j = G0_j + m G1_j:
     with massless segments (G0 = 0) only the ratios m / k_j are determined there, and c not at
@@ -45,7 +48,7 @@ class PlantIdentifier(WindowedMomentum):
     """
 
     #: discrete state groups
-    COUNT, SUMS, HELD, SAMPLE, POSTERIOR = range(5)
+    COUNT, SUMS, HELD, SAMPLE, POSTERIOR, PREVIOUS = range(6)
 
     def __init__(self, arm, *, n_arms: int = 1, period_s: float, prior_kg=None,
                  prior_variance_kg2=None, k_rel_std: float = 0.2, c_rel_std: float = 0.3,
@@ -63,7 +66,9 @@ class PlantIdentifier(WindowedMomentum):
         # (B P); what the plant held since the last sample, h sum (q - theta) and h sum dq/dt;
         # the last sample (delta, theta, theta', q', p0, p1, r0, r1: N each; M0, M1: B n n
         # each); the posterior (x_hat: B P, the variance of m: B)
-        for size in (1, B * P * P + B * P, 2 * N, 8 * N + 2 * B * n * n, B * P + B):
+        # ... and the sample before the last (1: there is one; theta', r0, r1; M0, M1)
+        for size in (1, B * P * P + B * P, 2 * N, 8 * N + 2 * B * n * n, B * P + B,
+                     1 + 3 * N + 2 * B * n * n):
             self.DeclareDiscreteState(size)
         self._steps = 1 if self.hold_step_s is None else steps_per_period(self.period_s,
                                                                            self.hold_step_s)
@@ -126,7 +131,7 @@ class PlantIdentifier(WindowedMomentum):
 
     def _reset(self, context, discrete_state):
         B, P = self.n_arms, self.n_params
-        for group in (self.COUNT, self.SUMS, self.HELD, self.SAMPLE):
+        for group in (self.COUNT, self.SUMS, self.HELD, self.SAMPLE, self.PREVIOUS):
             discrete_state.get_mutable_vector(group).SetZero()
         discrete_state.get_mutable_vector(self.POSTERIOR).SetFromVector(
             self._posterior(context, np.zeros(B * P * P), np.zeros(B * P)))
@@ -155,6 +160,10 @@ class PlantIdentifier(WindowedMomentum):
         discrete_state.get_mutable_vector(self.SUMS).SetFromVector(info_vec)
         held = np.zeros(2 * N) if h is None else np.concatenate([h * (q - theta), h * qd])
         discrete_state.get_mutable_vector(self.HELD).SetFromVector(held)
+        if count > 0:  # the sample that ends here becomes the one before the next's start
+            old = context.get_discrete_state(self.SAMPLE).get_value()
+            discrete_state.get_mutable_vector(self.PREVIOUS).SetFromVector(np.concatenate(
+                [[1.0], old[2 * N:3 * N], old[6 * N:8 * N], old[8 * N:]]))
         p0, p1, r0, r1, M0, M1 = new_terms
         discrete_state.get_mutable_vector(self.SAMPLE).SetFromVector(np.concatenate(
             [q - theta, theta, theta_dot, qd, p0, p1, r0, r1, M0.ravel(), M1.ravel()]))
@@ -171,17 +180,27 @@ class PlantIdentifier(WindowedMomentum):
         held = context.get_discrete_state(self.HELD).get_value()
         p01, p11, r01, r11, M01, M11 = new_terms
         delta = q - theta
-        v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
-        dM0v = ((M01 - M00) @ v_mean).ravel()
-        dM1v = ((M11 - M10) @ v_mean).ravel()
+        prev = context.get_discrete_state(self.PREVIOUS).get_value()
+        if prev[0] > 0:  # three samples: the quadratics through them (see integral3)
+            vm, r0m, r1m = prev[1:1 + 3 * N].reshape(3, N)
+            M0m, M1m = prev[1 + 3 * N:].reshape(2, B, n, n)
+            dM0v = self.mass_work3((M0m, M00, M01), (vm, v0, theta_dot))
+            dM1v = self.mass_work3((M1m, M10, M11), (vm, v0, theta_dot))
+            r0_int = self.integral3(r0m, r00, r01)
+            r1_int = self.integral3(r1m, r10, r11)
+        else:
+            v_mean = (0.5 * (v0 + theta_dot)).reshape(B, -1, 1)
+            dM0v = ((M01 - M00) @ v_mean).ravel()
+            dM1v = ((M11 - M10) @ v_mean).ravel()
+            r0_int, r1_int = self.integral(r00, r01), self.integral(r10, r11)
         if self.hold_step_s is None:
             hp = self.period_s
             a = 0.5 * hp * (d0 + delta) + hp * hp / 12 * ((qd0 - v0) - (qd - theta_dot))
             b = delta - d0
         else:
             a, b = held[:N], held[N:] - (theta - th0)
-        d = (p01 - p00) - dM0v + self.integral(r00, r01)
-        phi = (p11 - p10) - dM1v + self.integral(r10, r11)
+        d = (p01 - p00) - dM0v + r0_int
+        phi = (p11 - p10) - dM1v + r1_int
         H = np.zeros((B, n, P))
         H[:, :, 0] = -phi.reshape(B, n)
         idx = np.arange(n)

@@ -15,9 +15,14 @@ gives an exact identity without theta'' (the "integral" or momentum form of iden
 
 n equations per period, [.] the increment over the period. The damping term needs only
 angles, so an encoder's noisy velocity enters only through p, weighted by the inertias. The
-integrals are trapezoidal (dM/dt theta' as [M] times the mean velocity), exact for quantities
-linear in time over the period; the error is O(period^2) on the smooth dynamic terms only and
-zero at rest, where the identity is the static balance k (q - theta) = G0 + m G1.
+load estimator's integrals are trapezoidal (dM/dt theta' as [M] times the mean velocity),
+exact for quantities linear in time over the period; the error is O(period^2) on the smooth
+dynamic terms only and zero at rest, where the identity is the static balance
+k (q - theta) = G0 + m G1. The plant identifier, whose k is read off these terms against the
+springs' exact held sums, takes them from three samples from its second period on (the
+quadratics through t0 - P, t0, t1: ``integral3``, ``mass_work3``), an error O(period^3); with
+the trapezoid its identified elbow k was 0.16-0.28 % low at a 40 ms period on planar2, which
+left 0.2 mm at T + 1 s with the load known.
 
 :class:`WindowedMomentum` is the base of both systems: the ``gear_state`` and ``drive_state``
 ports (arm-major, n joints per arm), the controller's model, the load prior and the
@@ -76,8 +81,8 @@ class WindowedMomentum(LeafSystem):
         LeafSystem.__init__(self)
         self.arm, self.n_arms, self.period_s = arm, int(n_arms), float(period_s)
         self.hold_step_s = None if hold_step_s is None else float(hold_step_s)
-        if self.hold_step_s is not None:
-            steps_per_period(self.period_s, self.hold_step_s)
+        self._steps_per_period = None if self.hold_step_s is None else steps_per_period(
+            self.period_s, self.hold_step_s)
         B, N = self.n_arms, arm.n_joints * self.n_arms
         prior, prior_var = load_prior(arm, prior_kg, prior_variance_kg2, B)
         self.default_prior = (prior, prior_var)  # per arm, as constructed
@@ -101,6 +106,35 @@ class WindowedMomentum(LeafSystem):
                 raise ValueError("prior variance must be > 0")
             context.get_mutable_numeric_parameter(self.prior_variance_parameter).SetFromVector(
                 var)
+
+    def integral3(self, fm, f0, f1):
+        """int f dt over the period [t0, t1] from f at t0 - P, t0 and t1, f the quadratic
+        through the three (error O(P^4), the trapezoid's O(P^3)): its integral,
+        P (-fm + 8 f0 + 5 f1) / 12, or -- for a quantity the discrete plant holds over each of
+        the period's s steps -- its left sum over them, exactly,
+        P [f0 + A (s - 1) / (2 s) + C (s - 1)(2 s - 1) / (6 s^2)] with A = (f1 - fm) / 2,
+        C = (f1 - 2 f0 + fm) / 2 (s = 1: P f0; s -> infinity: the integral)."""
+        if self.hold_step_s is None:
+            return self.period_s * (-fm + 8.0 * f0 + 5.0 * f1) / 12.0
+        s = self._steps_per_period
+        A, C = 0.5 * (f1 - fm), 0.5 * (f1 - 2.0 * f0 + fm)
+        return self.period_s * (f0 + A * (s - 1) / (2 * s)
+                                + C * (s - 1) * (2 * s - 1) / (6 * s * s))
+
+    @staticmethod
+    def mass_work3(M, v):
+        """int (dM/dt) theta' dt over the period [t0, t1] from M and theta' at t0 - P, t0, t1
+        (each a triple, arm blocks (B, n, n) and (N,)): M and theta' the quadratics through
+        them, the cubic integrand by Simpson's rule (exact)."""
+        (Mm, M0, M1), (vm, v0, v1) = M, v
+        B, n = M0.shape[0], M0.shape[1]
+        vm, v0, v1 = (x.reshape(B, n, 1) for x in (vm, v0, v1))
+        A, C = 0.5 * (M1 - Mm), 0.5 * (M1 - 2.0 * M0 + Mm)  # M(s) = M0 + A s + C s^2
+        a, c = 0.5 * (v1 - vm), 0.5 * (v1 - 2.0 * v0 + vm)
+
+        def work(s):  # dM/ds v at s in [0, 1] (dt = P ds cancels)
+            return (A + 2.0 * C * s) @ (v0 + a * s + c * s * s)
+        return ((work(0.0) + 4.0 * work(0.5) + work(1.0)) / 6.0).ravel()
 
     def integral(self, f0, f1):
         """int f dt over one period from its ends: the trapezoid, or -- for a quantity the

@@ -121,21 +121,76 @@ def test_the_load_estimator_at_rest_solves_the_static_balance(arm, period_s, hol
     assert est.load_output.Eval(ctx)[0] == pytest.approx(0.41, abs=1e-9)
 
 
-def test_the_identifiers_rows_are_second_order_in_the_period(arm, heavy_table):
-    """The trapezoid rows are exact up to O(period^2) on the dynamic terms (the module's claim):
-    doubling the period from 5 to 10 ms multiplies every parameter's error by 4 (3.5-4.5); a
-    first-order rule would double it."""
+def test_the_identifiers_three_sample_rows_hold_at_periods_the_trapezoid_does_not(
+        arm, heavy_table):
+    """From the second period on the identifier's model terms are the quadratics through
+    three samples (the module's claim): at 20 ms every parameter within 0.05 % of the plant's
+    (the trapezoid there: 1.5-1.8 %), at 10 ms within 0.02 % (the trapezoid: 0.4 %)."""
     table, k, c = heavy_table
-    errors = []
-    for period_s in (5e-3, 1e-2):
+    for period_s, tol in ((2e-2, 5e-4), (1e-2, 2e-4)):
         ident, ctx = _run(PlantIdentifier(arm, period_s=period_s, prior_kg=0.3,
                                           prior_variance_kg2=1.0, k_rel_std=1.0, c_rel_std=1.0,
                                           sigma=1e-4), table)
-        errors.append(np.concatenate([[ident.load_output.Eval(ctx)[0] / 0.47 - 1],
-                                      ident.stiffness_output.Eval(ctx) / k - 1,
-                                      ident.damping_output.Eval(ctx) / c - 1]))
-    ratio = errors[1] / errors[0]
-    assert np.all((3.5 < ratio) & (ratio < 4.5)), ratio
+        errors = np.concatenate([[ident.load_output.Eval(ctx)[0] / 0.47 - 1],
+                                 ident.stiffness_output.Eval(ctx) / k - 1,
+                                 ident.damping_output.Eval(ctx) / c - 1])
+        assert np.abs(errors).max() < tol, (period_s, errors)
+
+
+def _quadrature(hold_step_s, period_s=0.04):
+    """A WindowedMomentum of planar2 (its quadratures only)."""
+    from dmp_drake.online.momentum import WindowedMomentum
+    return WindowedMomentum(load_model("planar2"), n_arms=1, period_s=period_s,
+                            hold_step_s=hold_step_s)
+
+
+def test_the_three_sample_integral_is_exact_for_quadratics_and_fourth_order():
+    """int f dt over [0, P] from f(-P), f(0), f(P): exact for a quadratic (to 1e-13); on a
+    cubic c3 t^3 + ... the error is c3 P^4 / 4, so halving P divides it by 16."""
+    rng = np.random.default_rng(3)
+    c0, c1, c2, c3 = rng.normal(size=4)
+    for P in (0.04, 0.02):
+        w = _quadrature(None, P)
+        f = np.polynomial.Polynomial([c0, c1, c2])
+        F = f.integ()
+        got = w.integral3(f(-P), f(0.0), f(P))
+        assert got == pytest.approx(F(P) - F(0.0), rel=1e-13)
+    errors = []
+    for P in (0.04, 0.02):
+        w = _quadrature(None, P)
+        f = np.polynomial.Polynomial([c0, c1, c2, c3])
+        F = f.integ()
+        errors.append(w.integral3(f(-P), f(0.0), f(P)) - (F(P) - F(0.0)))
+        assert errors[-1] == pytest.approx(c3 * P ** 4 / 4, rel=1e-9)
+    assert errors[0] / errors[1] == pytest.approx(16.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 4, 8])
+def test_the_three_sample_integral_on_the_discrete_plant_is_the_left_sum_of_its_steps(steps):
+    """Over a period of ``steps`` plant steps of h: the quadratic's left sum h sum f(i h),
+    i = 0 .. steps - 1, to 1e-13 (one step: h f(0), the plant's held value)."""
+    h = 0.01
+    P = steps * h
+    w = _quadrature(h, P)
+    f = np.polynomial.Polynomial([0.3, -1.7, 4.2])
+    left = h * sum(f(i * h) for i in range(steps))
+    assert w.integral3(f(-P), f(0.0), f(P)) == pytest.approx(left, rel=1e-13, abs=1e-16)
+
+
+def test_the_mass_work_of_quadratic_inertia_and_velocity_is_exact():
+    """int (dM/dt) theta' dt over [0, P] for M(t) and theta'(t) quadratics (2 x 2 blocks):
+    the three-sample rule against the integral of the exact cubic integrand."""
+    rng = np.random.default_rng(5)
+    P = 0.04
+    Mc = rng.normal(size=(3, 2, 2))  # M(t) = Mc0 + Mc1 t + Mc2 t^2
+    vc = rng.normal(size=(3, 2))
+    M = [Mc[0] + Mc[1] * t + Mc[2] * t * t for t in (-P, 0.0, P)]
+    v = [vc[0] + vc[1] * t + vc[2] * t * t for t in (-P, 0.0, P)]
+    got = _quadrature(None, P).mass_work3(tuple(m[None] for m in M), tuple(v))
+    # the integrand (Mc1 + 2 Mc2 t)(vc0 + vc1 t + vc2 t^2), integrated term by term
+    want = sum((Mc[1] if i == 0 else 2 * Mc[2]) @ vc[j] * P ** (i + j + 1) / (i + j + 1)
+               for i in range(2) for j in range(3))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 # -- the estimators' parts, on fixed or synthetic signals ---------------------------------
