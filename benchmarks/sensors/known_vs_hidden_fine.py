@@ -1,15 +1,15 @@
 """--adapt, load known against hidden, on a finer engine -> docs/sensors/known_vs_hidden_fine.json.
 
-The (sensor, mismatch) cells of docs/sensors/planar2.json where the known-load case ended worse
-at T + 1 s than the hidden-load one: each case's 1,430 rollouts on the engine's default (10 / 20
-ms Richardson pair, as measured there), then the worst WORST of each case (by hold error, their
-union) again at a 1.25 ms plant step without extrapolation, and on the continuous plant and
-controller (RK3, accuracy 1e-6: the exact reference of these online runs), the same encoder
-seeds.
+The (sensor, mismatch) cells of docs/sensors/planar2.json (and planar2_exact.json) where the
+known-load case ended worse at T + 1 s than the hidden-load one: each case's 1,430 rollouts on
+the engine's default (10 / 20 ms Richardson pair, as measured there), then the worst WORST of
+each case (by hold error, their union) again at a 1.25 ms plant step without extrapolation,
+and on the continuous plant and controller (RK3, accuracy 1e-6: the exact reference of these
+online runs), the same encoder seeds.
 
     python benchmarks/sensors/known_vs_hidden_fine.py [WORST] [all]
 
-``all``: every (sensor, mismatch) cell of docs/sensors/planar2.json, not only those ten
+``all``: every (sensor, mismatch) cell of docs/sensors/planar2.json, not only those
 (-> docs/sensors/known_vs_hidden_exact.json).
 """
 import dataclasses
@@ -32,10 +32,23 @@ from dmp_drake.studies.checks import seeds  # noqa: E402
 from dmp_drake.studies.online import online_options  # noqa: E402
 arm = load_model("planar2"); w = load_weights(None, arm)
 G, L = grid_of(arm, w, False)
-#: (sensor, k scale, c scale) of the cells where the load known ended worse
-CELLS = [("exact", 0.9, 1.0), ("exact", 1.0, 1.2), ("14 bits", 1.0, 0.8), ("14 bits", 1.1, 1.0),
-         ("16 bits", 1.0, 1.2), ("16 bits", 1.1, 1.0), ("18 bits", 1.0, 0.8),
-         ("18 bits", 1.0, 1.2), ("1e-4 rad", 1.0, 0.8), ("3e-4 rad", 1.0, 0.8)]
+
+
+def worse_cells() -> list:
+    """(sensor, k scale, c scale) of the cells where the load known ended worse at T + 1 s, in
+    docs/sensors/planar2.json with planar2_exact.json's rows in place of the same ones."""
+    here = Path(__file__).resolve().parents[2] / "docs" / "sensors"
+    rows = {}
+    for name in ("planar2.json", "planar2_exact.json"):
+        if (here / name).exists():
+            rows.update({(r["sensor"], r["case"]): r
+                         for r in json.loads((here / name).read_text())["rows"]})
+    return [(s, rows[(s, c)]["k_scale"], rows[(s, c)]["c_scale"]) for s, c in rows
+            if c.endswith("load known") and (s, c[:-5] + "hidden") in rows
+            and rows[(s, c)]["max_hold_error_m"] > rows[(s, c[:-5] + "hidden")]["max_hold_error_m"]]
+
+
+CELLS = worse_cells()
 WORST = int(sys.argv[1]) if len(sys.argv) > 1 else 30
 ALL = sys.argv[2:] == ["all"]
 if ALL:
