@@ -4,8 +4,8 @@ The (sensor, mismatch) cells of docs/sensors/planar2.json (and planar2_exact.jso
 known-load case ended worse at T + 1 s than the hidden-load one: each case's 1,430 rollouts on
 the engine's default (10 / 20 ms Richardson pair, as measured there), then the worst WORST of
 each case (by hold error, their union) again at a 1.25 ms plant step without extrapolation,
-and on the continuous plant and controller (RK3, accuracy 1e-6: the exact reference of these
-online runs), the same encoder seeds.
+and -- with the exact state; the encoder model needs a discrete plant -- on the continuous
+plant and controller (RK3, accuracy 1e-6), the same encoder seeds.
 
     python benchmarks/sensors/known_vs_hidden_fine.py [WORST] [all]
 
@@ -79,6 +79,8 @@ for sensor, k, c in CELLS:
         b = Batch(G[idx], L[idx], w.f1, np.zeros((len(idx),) + w.f2.shape[1:]),
                   seeds=seeds(0, len(G))[idx])
         fine[h] = e.run(b)
+        if opts.encoder.bits is not None or noise or gear_noise:
+            continue  # the encoder model needs a discrete plant
         bank = build_online_bank(arm, len(idx), opts, config=w.config, time_step=None,
                                  plant_arm=arm.with_plant_scales(k, c))
         bank.set_accuracy(1e-6, "runge_kutta3")
@@ -94,8 +96,8 @@ for sensor, k, c in CELLS:
                    h: float(outs[h].hold_error_m[idx].max()) for h in outs},
                fine_max_hold_error_m={h: float(fine[h].hold_error_m.max()) for h in fine},
                fine_max_error_m={h: float(fine[h].error_m.max()) for h in fine},
-               exact_max_hold_error_m={h: float(exact[h]["hold"].max()) for h in exact},
-               exact_max_error_m={h: float(exact[h]["T"].max()) for h in exact},
+               exact_max_hold_error_m={h: float(exact[h]["hold"].max()) for h in exact} or None,
+               exact_max_error_m={h: float(exact[h]["T"].max()) for h in exact} or None,
                seconds=round(time.time() - t0, 1))
     rows.append(row)
     print(json.dumps(row), flush=True)
