@@ -96,8 +96,8 @@ class SelfCalibration:
     known_load_k_rel_std: float = 0.5
     load_std_kg: float = 1.0
     identify_until_s: float | None = None
-    #: 0.5 T gave 0.40 / 0.17 mm at T / T + 1 s on the exact plant, 0.75 T 0.18 / 0.14 mm
-    #: (every 3rd of the 1,430 rollouts, identifying through the hold)
+    #: 0.5 T gave 0.52 / 0.077 mm at T / T + 1 s on the exact plant, 0.75 T 0.078 / 0.021 mm
+    #: (load hidden, every 3rd of the 1,430 rollouts)
     replan_fraction: float = 0.75
 
 
