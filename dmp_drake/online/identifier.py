@@ -28,9 +28,10 @@ class PlantIdentifier(WindowedMomentum):
     x = (m, k_1..k_n, c_1..c_n): Gaussian posterior from the prior N(x0, P0) and row errors
     N(0, sigma^2) -- information Lambda = P0^-1 + sum H^T H / sigma^2, x_hat = Lambda^-1
     (P0^-1 x0 + sum H^T d / sigma^2), computed in coordinates scaled by x0 (all O(1)).
-    The model terms (r = C - tau_g and dM/dt theta') are integrated as the quadratics through
-    the period's ends and the sample before it (the first period: by the trapezoid), so the
-    rows' error is O(period^3), not the trapezoid's O(period^2): k is read off these terms.
+    The model terms (r = C - tau_g and dM/dt theta') come from the quadratics through the
+    period's ends and the sample before it (on the discrete plant summed over its steps as it
+    sums them; the first period: the trapezoid), an error O(period^3), not the trapezoid's
+    O(period^2): k is read off these terms (:mod:`~dmp_drake.online.momentum`).
 
     **Identifiability.** At rest q - theta = G(theta, m) / k, i.e. k_j delta_j = G0_j + m G1_j:
     with massless segments (G0 = 0) only the ratios m / k_j are determined there, and c not at

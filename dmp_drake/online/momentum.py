@@ -19,14 +19,16 @@ load estimator's integrals are trapezoidal (dM/dt theta' as [M] times the mean v
 exact for quantities linear in time over the period; the error is O(period^2) on the smooth
 dynamic terms only and zero at rest, where the identity is the static balance
 k (q - theta) = G0 + m G1. The plant identifier, whose k is read off these terms against the
-springs' exact held sums, takes them from three samples from its second period on (the
-quadratics through t0 - P, t0, t1: ``integral3``, ``mass_work3``), an error O(period^3); with
-the trapezoid its identified elbow k was 0.16-0.28 % low at a 40 ms period on planar2, which
-left 0.2 mm at T + 1 s with the load known.
+springs' exact held sums, takes them from three samples from its second period on: the
+quadratics through t0 - P, t0, t1, on the discrete plant summed over its steps as the plant
+sums them (h r_i, and (M_i+1 - M_i) v_i+1, which its steps M_i (v_i+1 - v_i) leave of [M v]):
+``integral3``, ``mass_work3``, exact with one step per period, else an error O(period^3).
+With the trapezoid its identified elbow k was 0.16-0.28 % low at a 40 ms period on planar2,
+which left 0.18-0.34 mm at T + 1 s with the load known.
 
-:class:`WindowedMomentum` is the base of both systems: the ``gear_state`` and ``drive_state``
-ports (arm-major, n joints per arm), the controller's model, the load prior and the
-integral rule of a period.
+:class:`WindowedMomentum` is the base of the load estimator's core, the plant identifier and
+the encoders' sampled estimator: the ``gear_state`` and ``drive_state`` ports (arm-major, n
+joints per arm), the controller's model, the load prior and the integral rules of a period.
 """
 
 from __future__ import annotations
@@ -121,20 +123,27 @@ class WindowedMomentum(LeafSystem):
         return self.period_s * (f0 + A * (s - 1) / (2 * s)
                                 + C * (s - 1) * (2 * s - 1) / (6 * s * s))
 
-    @staticmethod
-    def mass_work3(M, v):
+    def mass_work3(self, M, v):
         """int (dM/dt) theta' dt over the period [t0, t1] from M and theta' at t0 - P, t0, t1
-        (each a triple, arm blocks (B, n, n) and (N,)): M and theta' the quadratics through
-        them, the cubic integrand by Simpson's rule (exact)."""
+        (each a triple, arm blocks (B, n, n) and (N,)), M and theta' the quadratics through
+        them: the cubic integrand by Simpson's rule (exact), or -- on the discrete plant, whose
+        step M_i (v_i+1 - v_i) leaves sum (M_i+1 - M_i) v_i+1 of [M v] -- that sum over the
+        period's steps, of the quadratics at the steps' ends (s = 1: [M] v1)."""
         (Mm, M0, M1), (vm, v0, v1) = M, v
         B, n = M0.shape[0], M0.shape[1]
         vm, v0, v1 = (x.reshape(B, n, 1) for x in (vm, v0, v1))
         A, C = 0.5 * (M1 - Mm), 0.5 * (M1 - 2.0 * M0 + Mm)  # M(s) = M0 + A s + C s^2
         a, c = 0.5 * (v1 - vm), 0.5 * (v1 - 2.0 * v0 + vm)
-
-        def work(s):  # dM/ds v at s in [0, 1] (dt = P ds cancels)
-            return (A + 2.0 * C * s) @ (v0 + a * s + c * s * s)
-        return ((work(0.0) + 4.0 * work(0.5) + work(1.0)) / 6.0).ravel()
+        if self.hold_step_s is None:
+            def work(s):  # dM/ds v at s in [0, 1] (dt = P ds cancels)
+                return (A + 2.0 * C * s) @ (v0 + a * s + c * s * s)
+            return ((work(0.0) + 4.0 * work(0.5) + work(1.0)) / 6.0).ravel()
+        steps = self._steps_per_period
+        total = np.zeros_like(v0)
+        for j in range(1, steps + 1):
+            x, y = j / steps, (j - 1) / steps
+            total += (A * (x - y) + C * (x * x - y * y)) @ (v0 + a * x + c * x * x)
+        return total.ravel()
 
     def integral(self, f0, f1):
         """int f dt over one period from its ends: the trapezoid, or -- for a quantity the
