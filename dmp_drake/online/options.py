@@ -96,7 +96,7 @@ class SelfCalibration:
     known_load_k_rel_std: float = 0.5
     load_std_kg: float = 1.0
     identify_until_s: float | None = None
-    #: 0.5 T gave 0.52 / 0.077 mm at T / T + 1 s on the exact plant, 0.75 T 0.078 / 0.021 mm
+    #: 0.5 T gave 0.52 / 0.072 mm at T / T + 1 s on the exact plant, 0.75 T 0.079 / 0.008 mm
     #: (load hidden, every 3rd of the 1,430 rollouts)
     replan_fraction: float = 0.75
 
