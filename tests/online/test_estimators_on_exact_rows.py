@@ -122,14 +122,21 @@ def elbow_still_plant(arm, load_kg, duration_s):
     h (k (q_i - theta_i) + c q'_i - r_i) - c (theta_i+1 - theta_i), with v_i+1 = (theta_i+1 -
     theta_i) / h and the gear's velocity its forward difference q'_i = (q_i+1 - q_i) / h; the
     gear starts at the static deflection, q_0 = theta_0 + r_0 / k."""
-    model = ControllerModel(arm, 1)
-    k, c = np.asarray(arm.stiffness), np.asarray(arm.damping)
     t = H_S * np.arange(round(duration_s / H_S) + 2)
     theta = np.column_stack([arm.start_rad[0] + 0.6 * (1 - np.cos(2 * np.pi * 1.3 * t)),
                              np.full(t.size, 0.8)])
-    v = np.vstack([np.zeros(2), np.diff(theta, axis=0) / H_S])
+    return discrete_plant_rows(arm, theta, load_kg, np.asarray(arm.stiffness),
+                               np.asarray(arm.damping))
+
+
+def discrete_plant_rows(arm, theta, load_kg, k, c):
+    """Rows (gear [q, q'], drive [theta, theta']) of the discrete plant of step H_S whose links
+    follow ``theta`` (one row per step, from rest), springs k, dampers c: the gear from each
+    step's equation (see ``elbow_still_plant``), the last row only closing the differences."""
+    model = ControllerModel(arm, 1)
+    v = np.vstack([np.zeros(theta.shape[1]), np.diff(theta, axis=0) / H_S])
     q = np.empty_like(theta)
-    for i in range(len(t) - 1):
+    for i in range(len(theta) - 1):
         M, r = model.dynamics(theta[i], v[i], [load_kg])
         if i == 0:
             q[0] = theta[0] + r / k

@@ -15,10 +15,9 @@ import numpy as np
 import pytest
 
 from dmp_drake.arm import load_model
-from dmp_drake.arm.dynamics import ControllerModel
 from dmp_drake.online.identifier import PlantIdentifier
 from dmp_drake.online.momentum import WindowedMomentum
-from online.test_estimators_on_exact_rows import Held, play
+from online.test_estimators_on_exact_rows import Held, discrete_plant_rows, play
 
 H_S = 0.01
 LOAD_KG = 0.47
@@ -31,22 +30,12 @@ def arm():
 
 def swinging_discrete_plant(arm, load_kg, k, c, duration_s):
     """Rows (gear [q, q'], drive [theta, theta']) of the discrete plant of step H_S whose links
-    swing as theta = theta_s + a (1 - cos w t), and of the gear that makes them: q from each
-    step's equation, q' its forward difference; the gear starts at the static deflection."""
-    model = ControllerModel(arm, 1)
+    swing as theta = theta_s + a (1 - cos w t), and of the gear that makes them (q from each
+    step's equation, q' its forward difference, from the static deflection)."""
     t = H_S * np.arange(round(duration_s / H_S) + 2)[:, None]
     amp, w = np.array([0.5, -0.4]), 2 * np.pi * np.array([1.3, 1.9])
-    theta = np.asarray(arm.start_rad) + amp * (1 - np.cos(w * t))
-    v = np.vstack([np.zeros(2), np.diff(theta, axis=0) / H_S])
-    q = np.empty_like(theta)
-    for i in range(len(t) - 1):
-        M, r = model.dynamics(theta[i], v[i], [load_kg])
-        if i == 0:
-            q[0] = theta[0] + r / k
-        tau = M[0] @ (v[i + 1] - v[i]) / H_S + r + c * v[i + 1]  # k (q_i - theta_i) + c q'_i
-        q[i + 1] = q[i] + H_S * (tau - k * (q[i] - theta[i])) / c
-    qd = np.diff(q, axis=0) / H_S
-    return np.hstack([q[:-1], qd]), np.hstack([theta[:-1], v[:-1]])
+    return discrete_plant_rows(arm, np.asarray(arm.start_rad) + amp * (1 - np.cos(w * t)),
+                               load_kg, k, c)
 
 
 def identified(arm, gear, drive, k, c, period_s):
