@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 from measure import SENSORS, run, grid_of  # noqa: E402
 import measure  # noqa: E402
+import results  # noqa: E402
 from dmp_drake.arm.loading import load_model  # noqa: E402
 from dmp_drake.io.files import atomic_write_text, dumps_strict  # noqa: E402
 from dmp_drake.io.provenance import provenance  # noqa: E402
@@ -35,14 +36,9 @@ G, L = grid_of(arm, w, False)
 
 
 def worse_cells() -> list:
-    """(sensor, k scale, c scale) of the cells where the load known ended worse at T + 1 s, in
-    docs/sensors/planar2.json with planar2_exact.json's rows in place of the same ones."""
-    here = Path(__file__).resolve().parents[2] / "docs" / "sensors"
-    rows = {}
-    for name in ("planar2.json", "planar2_exact.json"):
-        if (here / name).exists():
-            rows.update({(r["sensor"], r["case"]): r
-                         for r in json.loads((here / name).read_text())["rows"]})
+    """(sensor, k scale, c scale) of the cells where the load known ended worse at T + 1 s (the
+    results as table.py reads them)."""
+    rows = {(r["sensor"], r["case"]): r for r in results.merged("planar2")["rows"]}
     return [(s, rows[(s, c)]["k_scale"], rows[(s, c)]["c_scale"]) for s, c in rows
             if c.endswith("load known") and (s, c[:-5] + "hidden") in rows
             and rows[(s, c)]["max_hold_error_m"] > rows[(s, c[:-5] + "hidden")]["max_hold_error_m"]]
