@@ -9,7 +9,7 @@ sums are then exact and what is left is the model terms between the identifier's
 quadratics through three samples (their left sums for r, the steps' sum of [M] v for the
 momentum) against the trapezoid, whose error the identified parameters show. The swing is fast
 (1.3 and 1.9 Hz, 0.4-0.5 rad), so the periods here are one and two steps (at 40 ms both
-rules err by tenths of a percent on it)."""
+rules err by 0.4-1.6 % in k on it)."""
 
 import numpy as np
 import pytest
@@ -53,7 +53,7 @@ def test_the_identifier_on_a_swinging_loaded_discrete_plant(arm, monkeypatch):
     """k x 0.92, c x 1.15, 0.47 kg known. One step per period: the three-sample rules are the
     plant's own sums (h r_i, (M_i+1 - M_i) v_i+1), so k and c to 1e-7; two steps: within
     0.1 %. The trapezoid in their place (the rows' first-period rule, forced on every period)
-    is 0.4-0.8 % off k at both."""
+    is 0.5-0.8 % off k at both."""
     k, c = 0.92 * np.asarray(arm.stiffness), 1.15 * np.asarray(arm.damping)
     gear, drive = swinging_discrete_plant(arm, LOAD_KG, k, c, 1.0)
     assert np.abs(identified(arm, gear, drive, k, c, H_S)).max() < 1e-7
