@@ -14,6 +14,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from .sampled import step_difference_weights
+
 
 def quantise(x, resolution_rad: float) -> np.ndarray:
     """An absolute encoder's reading of the angles ``x``: the centre of the count each lies in,
@@ -42,13 +44,21 @@ class Encoders(LeafSystem):
     the drive side, ``gear_noise_rad`` on the gear side. The reading is held until the next
     tick.
 
-    **Velocity.** Only from the readings: the backward difference through a first-order
-    low-pass of time constant tau (exact discretisation),
+    **Velocity.** Only from the readings: what a discrete plant of step h = 2 ``lead_s`` holds
+    as its velocity at the tick -- the backward difference over its last step -- of the
+    quadratic p through the last three readings, through a first-order low-pass of time
+    constant tau (exact discretisation),
 
-        v_j = a v_{j-1} + (1 - a) (r_j - r_{j-1}) / P,     a = exp(-P / tau)  (tau = 0: a = 0),
+        u_j = (p(t_j) - p(t_j - h)) / h = (w_2 r_{j-2} + w_1 r_{j-1} + w_0 r_j) / P,
+        v_j = a v_{j-1} + (1 - a) u_j,     a = exp(-P / tau)  (tau = 0: a = 0),
 
-    starting at rest (v_0 = 0). For a smooth angle it lags by P / 2 + tau; white reading
-    errors of variance s^2 give it the standard deviation (1 - a) sqrt(2 / (1 + a)) s / P.
+    (w from :func:`~dmp_drake.online.sampled.step_difference_weights`; h = P: the bare
+    difference (r_j - r_{j-1}) / P; lead 0: the slope p'(t_j), w = (1/2, -2, 3/2)), starting
+    at rest (v_0 = 0, the readings before the first equal to it). Exact for a quadratic
+    angle, so without the lag (P - h) / 2 of the bare difference, which the goal-change
+    feed-forward would read when it plans from the link's state. White reading errors of
+    variance s^2 give u the standard deviation |w| s / P (lead 0: 2.55 s / P; the bare
+    difference 1.41 s / P), which the low-pass lowers at the price of the lag tau.
 
     **When.** Tick j reads the angles of the instant j P: the sample is taken ``lead_s`` before
     it (at j P - lead_s, and at initialisation for j = 0). A discrete plant of step h holds the
@@ -86,8 +96,11 @@ class Encoders(LeafSystem):
             "the arms' noise streams and the part of them drawn so far",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_streams),
             prerequisites_of_calc={self.all_parameters_ticket()})
-        # state: per side [readings (N), velocities (N)]
-        self.DeclareDiscreteState(2 * N * self.sides)
+        # the slope's weights on the readings j - 2, j - 1, j
+        self.slope_weights = step_difference_weights(
+            [-2, -1, 0], 2 * self.lead_s / self.period_s) / self.period_s
+        # state: per side [readings (N), velocities (N), the readings before (N)]
+        self.DeclareDiscreteState(3 * N * self.sides)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, self.period_s - self.lead_s,
                                                 self._tick)
@@ -115,8 +128,8 @@ class Encoders(LeafSystem):
             context.get_mutable_numeric_parameter(parameter).SetFromVector(v)
 
     def _side(self, context, side: int) -> np.ndarray:
-        N2 = 2 * self.n_joints * self.n_arms
-        return context.get_discrete_state(0).get_value()[side * N2:(side + 1) * N2]
+        N = self.n_joints * self.n_arms
+        return context.get_discrete_state(0).get_value()[3 * N * side:3 * N * side + 2 * N]
 
     def _calc_streams(self, context, value) -> None:
         seeds = context.get_numeric_parameter(self.seeds_parameter).get_value()
@@ -149,17 +162,18 @@ class Encoders(LeafSystem):
 
     def _initialise(self, context, discrete_state):
         r = self._read(context, 0)
-        velocity = np.zeros_like(r)
         discrete_state.get_mutable_vector(0).SetFromVector(
-            np.concatenate([r, velocity], axis=1).ravel())
+            np.stack([r, np.zeros_like(r), r], axis=1).ravel())
 
     def _tick(self, context, discrete_state):
         tick = int(round((context.get_time() + self.lead_s) / self.period_s))
         N = self.n_joints * self.n_arms
-        old = context.get_discrete_state(0).get_value().reshape(self.sides, 2, N)
+        old = context.get_discrete_state(0).get_value().reshape(self.sides, 3, N)
         r = self._read(context, tick)
         tau = context.get_numeric_parameter(self.time_constant_parameter).get_value()[0]
         a = np.exp(-self.period_s / tau) if tau > 0 else 0.0
-        velocity = a * old[:, 1] + (1.0 - a) * (r - old[:, 0]) / self.period_s
+        w = self.slope_weights
+        slope = w[0] * old[:, 2] + w[1] * old[:, 0] + w[2] * r
+        velocity = a * old[:, 1] + (1.0 - a) * slope
         discrete_state.get_mutable_vector(0).SetFromVector(
-            np.stack([r, velocity], axis=1).ravel())
+            np.stack([r, velocity, old[:, 0]], axis=1).ravel())

@@ -2,17 +2,24 @@ r"""Estimation from encoder readings: the windowed-momentum identity on sampled 
 by an integrator and weighted by the encoders' noise model (docs/sensors.md).
 
 With :class:`~dmp_drake.online.encoder.Encoders` between the plant and the controller the
-estimators see angle readings r = x + e every period P (e: quantisation and noise, variance
-s^2 per reading) and no velocity they could trust. :class:`SampledEstimator` -- the load
-estimator (m) or the plant identifier (m, k, c) -- then works on these readings alone:
+estimators see angle readings r = x + e every reading period R (e: quantisation and noise,
+variance s^2 per reading) and no velocity they could trust. :class:`SampledEstimator` -- the
+load estimator (m) or the plant identifier (m, k, c) -- then works on these readings alone,
+over periods P, a whole number of readings:
 
-* **Velocities** at a sample from the five readings around it: the derivative of their
-  interpolating quartic at t_i - h/2 (the discrete plant's velocity is the backward
-  difference over its step h, i.e. the velocity half a step back), exact for quartics, so
-  its lag is accounted for by construction; the estimate of the period ending at t_i is made
-  two samples later.
-* **Integrals** from the samples: int x dt over a period by the trapezoid with its end-slope
-  correction, and the discrete plant's left sums over its steps by Euler-Maclaurin,
+* **Velocities** at a period's end t_i from the five readings around it (R apart): the
+  derivative of their interpolating quartic at t_i - h/2 (the discrete plant's velocity is
+  the backward difference over its step h, i.e. the velocity half a step back), exact for
+  quartics, so its lag is accounted for by construction; the estimate of the period ending
+  at t_i is made two readings later. Its error on a fast motion falls as R^4: on planar2's
+  reaches it is 0.01 rad/s at R = 40 ms, which biased the identified dampers by 0.5 %.
+* **Model terms** (the load's and the links' momentum, int (C - tau_g) dt and int dM/dt v dt)
+  from the period's ends, from its second period on with the end before them too: the
+  quadratics through the three, on the discrete plant summed over its steps as it sums them
+  (``WindowedMomentum.integral3``, ``mass_work3``); the first period by the trapezoid.
+* **Integrals** of the angles from the ends: int x dt over a period by the trapezoid with
+  its end-slope correction, and the discrete plant's left sums over its steps by
+  Euler-Maclaurin,
   P/2 (x0 + x1) + (P^2 - h^2)/12 (x0' - x1') - h/2 (x1 - x0). The gear side is what the
   discrete plant held over each step (the command's running sums) plus this formula on the
   gear encoder's error against the command: the gear encoder's reading where the formula
@@ -71,6 +78,26 @@ def derivative_weights(nodes, u: float) -> np.ndarray:
     return w
 
 
+def lagrange_weights(nodes, u: float) -> np.ndarray:
+    """Weights L_l with sum_l L_l x(l) = p(u) for the polynomial p through (l, x(l)) at the
+    ``nodes`` (Lagrange)."""
+    nodes = np.asarray(nodes, dtype=float)
+    return np.array([np.prod((u - np.delete(nodes, j)) / (xj - np.delete(nodes, j)))
+                     for j, xj in enumerate(nodes)])
+
+
+def step_difference_weights(nodes, step: float) -> np.ndarray:
+    """Weights with sum_l w_l x(l) = (p(0) - p(-step)) / step, p the polynomial through
+    (l, x(l)) at the ``nodes`` (which hold 0): the backward difference over ``step`` of the
+    interpolant -- what a discrete plant holds as its velocity when ``step`` is its time step
+    in units of the nodes' spacing (step 1: the bare difference of the last two readings);
+    step -> 0: the derivative at 0 (``derivative_weights``)."""
+    if step <= 0:
+        return derivative_weights(nodes, 0.0)
+    at_zero = (np.asarray(nodes) == 0).astype(float)
+    return (at_zero - lagrange_weights(nodes, -float(step))) / float(step)
+
+
 class _SampledCore(WindowedMomentum):
     """The estimator proper of :class:`SampledEstimator` (the module has the method)."""
 
@@ -82,9 +109,10 @@ class _SampledCore(WindowedMomentum):
     # what a period's end keeps (N each): theta, v, e, de/dt, Q, dQ, p0, p1, r0, r1, q
     _END = 11
 
-    def __init__(self, arm, *, n_arms, period_s, hold_step_s, variances_rad2, resolutions_rad,
-                 measured_gear: bool, identify: bool, prior_kg=None, prior_variance_kg2=None,
-                 sigma=1e-3, k_rel_std=0.02, c_rel_std=0.3, ignore_before_s=0.0, until_s=None):
+    def __init__(self, arm, *, n_arms, period_s, reading_period_s, hold_step_s, variances_rad2,
+                 resolutions_rad, measured_gear: bool, identify: bool, prior_kg=None,
+                 prior_variance_kg2=None, sigma=1e-3, k_rel_std=0.02, c_rel_std=0.3,
+                 ignore_before_s=0.0, until_s=None):
         if hold_step_s is None:
             raise ValueError("the encoder model needs a discrete plant (hold_step_s)")
         super().__init__(arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
@@ -103,18 +131,23 @@ class _SampledCore(WindowedMomentum):
         self.until_s = np.inf if until_s is None else float(until_s)
         self.ignore_before_s = float(ignore_before_s)
         P, h = self.period_s, self.hold_step_s
-        self.w = derivative_weights(NODES, -0.5 * h / P) / P
+        self.reading_period_s = float(reading_period_s)
+        self._readings_per_period = steps_per_period(P, self.reading_period_s)
+        self.w = step_difference_weights(NODES, h / self.reading_period_s) / \
+            self.reading_period_s
         self.measured_gear_input = self.DeclareVectorInputPort(
             "measured_gear_state", 2 * N) if measured_gear else None
         self.integrals_input = self.DeclareVectorInputPort("command_integrals", 2 * N)
         Pp = self.n_params
-        for size in (1, NODES.size * self._SAMPLE * N, 1 + self._END * N + 2 * B * n * n,
+        self._end_size = 1 + self._END * N + 2 * B * n * n  # a flag, then the end's terms
+        for size in (1, NODES.size * self._SAMPLE * N, 2 * self._end_size,
                      2 + 6 * N, 2 * (B * Pp * Pp + B * Pp), 2 * B * Pp,
                      1 + N * (Pp * Pp + Pp)):
             self.DeclareDiscreteState(size)
-        # a quarter step before each tick j P: the plant then holds the state of j P, the
-        # encoders (half a step before it) have read it, the command integrals sum to it
-        self.DeclarePeriodicDiscreteUpdateEvent(P, P - 0.25 * h, self._update)
+        # a quarter step before each reading tick j R: the plant then holds the state of j R,
+        # the encoders (half a step before it) have read it, the command integrals sum to it
+        R = self.reading_period_s
+        self.DeclarePeriodicDiscreteUpdateEvent(R, R - 0.25 * h, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
         self._declare_outputs()
 
@@ -206,9 +239,9 @@ class _SampledCore(WindowedMomentum):
 
     def _update(self, context, discrete_state):
         # ``discrete_state`` holds a copy of the current state on entry (Drake's contract)
-        P = self.period_s
-        j = int(round((context.get_time() + 0.25 * self.hold_step_s) / P))
-        t_end = (j - 2) * P  # the period's end this sample completes: two samples back
+        P, R = self.period_s, self.reading_period_s
+        j = int(round((context.get_time() + 0.25 * self.hold_step_s) / R))
+        t_end = (j - 2) * R  # the reading this one completes the stencil of: two back
         if t_end > self.until_s + 1e-9:
             return  # frozen: the estimate is final
         N = self.arm.n_joints * self.n_arms
@@ -218,13 +251,17 @@ class _SampledCore(WindowedMomentum):
         buffer = np.concatenate([buffer[1:], self._read(context)[None]])
         discrete_state.get_mutable_vector(self.COUNT).SetAtIndex(0, count + 1)
         discrete_state.get_mutable_vector(self.BUFFER).SetFromVector(buffer.ravel())
-        if count + 1 < NODES.size:
-            return
+        if count + 1 < NODES.size or (j - 2) % self._readings_per_period:
+            return  # no full stencil yet, or its middle is not a period's end
         end = self._end_terms(buffer)
-        old = context.get_discrete_state(self.END).get_value()
+        # the END group: the last period end, then the one before it (each flagged when set)
+        ends = context.get_discrete_state(self.END).get_value()
+        old, before = ends[:self._end_size], ends[self._end_size:]
         if old[0] > 0 and t_end - P >= self.ignore_before_s - 1e-9:
-            self._add_period(context, discrete_state, old[1:], end)
-        discrete_state.get_mutable_vector(self.END).SetFromVector(np.concatenate([[1.0], end]))
+            self._add_period(context, discrete_state, old[1:], end,
+                             before[1:] if before[0] > 0 else None)
+        discrete_state.get_mutable_vector(self.END).SetFromVector(np.concatenate(
+            [[1.0], end, old]))
 
     def _end_terms(self, buffer) -> np.ndarray:
         """A period end (the buffer's middle sample): theta, v, e, de/dt, Q, dQ, p0, p1, r0,
@@ -246,10 +283,12 @@ class _SampledCore(WindowedMomentum):
         blocks = end[self._END * N:].reshape(2, B, n, n)
         return rows, blocks[0], blocks[1]
 
-    def _period(self, old, new):
+    def _period(self, old, new, before=None):
         """(a, b, phi, d) (4, N) of the period between two stored ends (see the module), and
         how still its readings stayed (N,): per side 1 - (change / count), clipped at 0,
-        weighted by the sides' counts^2 (0 without quantisation)."""
+        weighted by the sides' counts^2 (0 without quantisation). With the end ``before``
+        ``old`` (from the second period on) the model terms are the quadratics' through the
+        three (``integral3``, ``mass_work3``), else the trapezoid's."""
         P, h = self.period_s, self.hold_step_s
         (th0, v0, e0, de0, Q0, dQ0, p00, p10, r00, r10, q0), M00, M10 = self._split(old)
         (th1, v1, e1, de1, Q1, dQ1, p01, p11, r01, r11, q1), M01, M11 = self._split(new)
@@ -258,9 +297,16 @@ class _SampledCore(WindowedMomentum):
             return 0.5 * P * (x0 + x1) + (P * P - h * h) / 12 * (d0 - d1) - 0.5 * h * (x1 - x0)
         a = (Q1 - Q0) + left_sum(e0, e1, de0, de1) - left_sum(th0, th1, v0, v1)
         b = (dQ1 - dQ0) + (e1 - e0) - 0.5 * h * (de1 - de0) - (th1 - th0)
-        v_mean = (0.5 * (v0 + v1)).reshape(self.n_arms, 1, -1)
-        phi = (p11 - p10) - np.vecdot(M11 - M10, v_mean).ravel() + self.integral(r10, r11)
-        d = (p01 - p00) - np.vecdot(M01 - M00, v_mean).ravel() + self.integral(r00, r01)
+        if before is not None:
+            (_, vm, _, _, _, _, _, _, r0m, r1m, _), M0m, M1m = self._split(before)
+            phi = (p11 - p10) - self.mass_work3((M1m, M10, M11), (vm, v0, v1)) + \
+                self.integral3(r1m, r10, r11)
+            d = (p01 - p00) - self.mass_work3((M0m, M00, M01), (vm, v0, v1)) + \
+                self.integral3(r0m, r00, r01)
+        else:
+            v_mean = (0.5 * (v0 + v1)).reshape(self.n_arms, 1, -1)
+            phi = (p11 - p10) - np.vecdot(M11 - M10, v_mean).ravel() + self.integral(r10, r11)
+            d = (p01 - p00) - np.vecdot(M01 - M00, v_mean).ravel() + self.integral(r00, r01)
         still = np.zeros_like(a)
         if self.quantised:
             counts2 = self.resolutions ** 2
@@ -339,7 +385,7 @@ class _SampledCore(WindowedMomentum):
             H[rows, self.n_main + n + idx] = self._k * slow + self._c * still
         return H, target
 
-    def _add_period(self, context, discrete_state, old, new) -> None:
+    def _add_period(self, context, discrete_state, old, new, before) -> None:
         B, n, Pp = self.n_arms, self.arm.n_joints, self.n_params
         N = B * n
         sums = context.get_discrete_state(self.SUMS).get_value().copy()
@@ -350,7 +396,7 @@ class _SampledCore(WindowedMomentum):
             sums[2 + 5 * N:] = sigma2 + self._noise_terms(
                 context, self._row_covariance(M0s, M1s, 0.0))[0]
         sums[1] += 1.0
-        period, still = self._period(old, new)
+        period, still = self._period(old, new, before)
         sums[2:2 + 4 * N] += period.ravel()
         sums[2 + 4 * N:2 + 5 * N] += self.period_s * still
         _, M0, M1 = self._split(new)
@@ -392,6 +438,11 @@ class _SampledCore(WindowedMomentum):
         return M2.sum(axis=1)
 
 
+def _whole_multiple(x: float, unit: float) -> bool:
+    r = x / unit
+    return round(r) >= 1 and abs(r - round(r)) < 1e-9
+
+
 class SampledEstimator(Diagram):
     """The load estimator (``identify=False``: m, the springs and dampers the model's) or the
     plant identifier (``identify=True``: m and every joint's k and c) on encoder readings.
@@ -402,9 +453,10 @@ class SampledEstimator(Diagram):
     ``variance_kg2`` (n_arms), and for the identifier ``stiffness``, ``damping`` and their
     ``stiffness_variance``, ``damping_variance`` (n_arms n). ``encoder``: the
     :class:`~dmp_drake.online.options.Encoder` read (its noise model weights the data), on
-    a discrete plant of step ``hold_step_s`` whose ticks the encoder period divides; periods
-    ending after ``until_s`` are not used (the estimate is then final), nor those starting
-    before ``ignore_before_s``. The method is the module's."""
+    a discrete plant of step ``hold_step_s``. The encoders' reading period R divides the
+    estimators' ``period_s`` P, and the plant step divides R; periods ending after
+    ``until_s`` are not used (the estimate is then final), nor those starting before
+    ``ignore_before_s``. The method is the module's."""
 
     def __init__(self, arm, *, encoder, identify: bool, n_arms: int = 1, period_s: float,
                  hold_step_s: float, prior_kg=None, prior_variance_kg2=None,
@@ -413,13 +465,16 @@ class SampledEstimator(Diagram):
         Diagram.__init__(self)
         if hold_step_s is None:
             raise ValueError("the encoder model needs a discrete plant (a time step)")
-        steps_per_period(float(period_s), float(hold_step_s))
-        if abs(float(encoder.period_s) - float(period_s)) > 1e-12:
-            raise ValueError(f"the estimators sample every {period_s} s, the encoders every "
-                             f"{encoder.period_s} s: they must agree")
+        R = float(encoder.period_s)
+        if not _whole_multiple(R, float(hold_step_s)):
+            raise ValueError(f"the encoders read every {R} s, which must be a whole multiple "
+                             f"of the plant step {hold_step_s} s")
+        if not _whole_multiple(float(period_s), R):
+            raise ValueError(f"the estimators' period {period_s} s must be a whole multiple of "
+                             f"the encoders' reading period {R} s")
         builder = DiagramBuilder()
         core = builder.AddNamedSystem("estimator", _SampledCore(
-            arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
+            arm, n_arms=n_arms, period_s=period_s, reading_period_s=R, hold_step_s=hold_step_s,
             variances_rad2=(encoder.reading_variance_rad2, encoder.gear_reading_variance_rad2),
             resolutions_rad=(encoder.resolution_rad,
                              encoder.resolution_rad if encoder.gear else 0.0),

@@ -10,21 +10,25 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from dmp_drake.errors import UsageError
 from dmp_drake.online.encoder import Encoders, quantise
 from dmp_drake.online.options import Encoder
-from dmp_drake.online.sampled import NODES, SampledEstimator, derivative_weights
+from dmp_drake.online.sampled import (NODES, SampledEstimator, derivative_weights,
+                                      step_difference_weights)
 from dmp_drake.studies.online import check_encoder_bits
 
 
 class Ramp(LeafSystem):
-    """[x0 + rate t, rate] per entry: a drive or gear state moving at a constant rate."""
+    """[x0 + rate t + accel t^2 / 2, its rate] per entry: a drive or gear state moving at a
+    constant rate (or acceleration)."""
 
-    def __init__(self, x0, rate):
+    def __init__(self, x0, rate, accel=0.0):
         super().__init__()
         self.x0, self.rate = np.asarray(x0, float), np.asarray(rate, float)
+        self.accel = np.broadcast_to(np.asarray(accel, float), self.x0.shape)
         self.DeclareVectorOutputPort("state", 2 * self.x0.size, self._calc)
 
     def _calc(self, context, output):
         t = context.get_time()
-        output.SetFromVector(np.concatenate([self.x0 + self.rate * t, self.rate]))
+        output.SetFromVector(np.concatenate([self.x0 + self.rate * t + 0.5 * self.accel * t * t,
+                                             self.rate + self.accel * t]))
 
 
 def run_encoders(source_state, *, t_end=0.4, n_arms=1, n_joints=2, period_s=0.04, lead_s=0.0025,
@@ -90,23 +94,47 @@ def test_readings_are_quantised_held_samples_of_each_tick():
     sampled = np.array([0.1, -1.2]) + rate * np.maximum(tick * 0.04 - 0.0025, 0)[:, None]
     np.testing.assert_allclose(drive[:, :2], quantise(sampled, d), atol=1e-12)
     np.testing.assert_array_equal(drive, gear)
-    # the velocity is the backward difference of the readings, off the rate by at most a
-    # count per period
-    later = tick >= 2
-    assert np.max(np.abs(drive[later, 2:] - rate)) <= d / 0.04 + 1e-12
-    assert np.any(drive[later, 2:] != rate)  # not the plant's exact velocity
+    # the velocity is the backward difference over the plant step of the quadratic through the
+    # last three readings (exact on the ramp), off the rate by at most half a count at each
+    # reading, times the weights
+    w = step_difference_weights([-2, -1, 0], 0.005 / 0.04) / 0.04
+    later = tick >= 3  # three readings of the ramp itself
+    error = np.abs(drive[later, 2:] - rate)
+    assert np.max(error) <= np.abs(w).sum() * d / 2 + 1e-12
+    assert np.max(error) > d / 0.04  # not the plant's exact velocity: counts show
+
+
+def test_velocity_is_the_plants_step_difference_without_lag():
+    """Unquantised, noise free, no low-pass, a uniformly accelerated angle: from the third
+    reading on the velocity is the backward difference over h = 2 lead (a discrete plant's
+    step) of the quadratic through the readings, i.e. the rate h / 2 before the reading's
+    instant, to 1e-12 -- on a discrete plant, whose reading shows the instant j P, the
+    middle of its last step, whose velocity it holds; this continuous source is read at
+    j P - lead, so the rate at j P - 2 lead. The bare difference would read it P / 2 back."""
+    P, lead, accel = 0.04, 0.0025, np.array([3.0, -5.0])
+    t, drive, _ = run_encoders(Ramp([0.2, 0.1], [0.5, 1.0], accel), t_end=0.6,
+                               velocity_time_constant_s=0.0)
+    tick = shown_tick(t, lead)
+    later = tick >= 3
+    want = np.array([0.5, 1.0]) + accel * (tick[later, None] * P - 2 * lead)
+    np.testing.assert_allclose(drive[later, 2:], want, atol=1e-12)
+    bare_lag = np.abs(accel) * P / 2 - np.abs(accel) * lead
+    assert np.all(bare_lag > 0.05)  # what the bare difference would be off by
 
 
 def test_velocity_low_pass_lags_a_ramp_by_its_time_constant():
-    """Unquantised, noise free: the filtered difference of a ramp converges to its rate as
-    1 - a^j (a = exp(-P / tau)), the first-order low-pass of the backward difference."""
+    """Unquantised, noise free: the filtered slope of a ramp converges to its rate as
+    1 - a^j (a = exp(-P / tau)), the first-order low-pass of the three readings' slope (the
+    readings before the first equal to it)."""
     P, tau, lead = 0.04, 0.1, 0.0025
     t, drive, _ = run_encoders(Ramp([0.0, 0.0], [1.0, 2.0]), t_end=1.0,
                                velocity_time_constant_s=tau)
     a = np.exp(-P / tau)
-    v = [0.0]  # rate 1: readings at 0, P - lead, 2 P - lead, ...
+    w = step_difference_weights([-2, -1, 0], 2 * lead / P) / P
+    r = [0.0, 0.0, 0.0] + [j * P - lead for j in range(1, 30)]  # rate 1: two before, then 0
+    v = [0.0]
     for j in range(1, 30):
-        v.append(a * v[-1] + (1 - a) * (P - (lead if j == 1 else 0.0)) / P)
+        v.append(a * v[-1] + (1 - a) * (w @ r[j:j + 3]))
     want = np.outer(np.array(v)[shown_tick(t, lead).astype(int)], [1.0, 2.0])
     np.testing.assert_allclose(drive[:, 2:], want, atol=1e-12)
     assert abs(v[-1] - (1 - a ** 29)) < 2e-3  # the lag of a first-order filter
@@ -151,6 +179,24 @@ def test_derivative_weights_are_exact_for_quartics():
         assert w.sum() == pytest.approx(0.0, abs=1e-14)
 
 
+def test_step_difference_weights_are_the_interpolants_backward_difference():
+    """(p(0) - p(-s)) / s of the interpolant, exact for quartics through five nodes and for
+    quadratics through three; s = 1 on the nodes' spacing is the bare difference of the last
+    two, s -> 0 the derivative at 0; what a discrete plant of step s holds as its velocity."""
+    rng = np.random.default_rng(4)
+    for nodes, degree in ((NODES, 4), (np.array([-2, -1, 0]), 2)):
+        for step in (0.125, 0.5, 1.0):
+            p = np.polynomial.Polynomial(rng.normal(size=degree + 1))
+            w = step_difference_weights(nodes, step)
+            assert w @ p(nodes) == pytest.approx((p(0) - p(-step)) / step, abs=1e-12)
+    np.testing.assert_allclose(step_difference_weights([-2, -1, 0], 1.0), [0, -1, 1],
+                               atol=1e-15)
+    np.testing.assert_allclose(step_difference_weights(NODES, 1e-7),
+                               derivative_weights(NODES, 0.0), atol=1e-5)
+    np.testing.assert_array_equal(step_difference_weights(NODES, 0.0),
+                                  derivative_weights(NODES, 0.0))
+
+
 def test_sampled_estimator_is_exact_on_the_static_balance(arm):
     """Held at rest with k (q - theta) = G(theta, m), read through unquantised, noise-free
     encoders: the posterior mean is the prior's pull on m, the data's exact answer."""
@@ -189,6 +235,9 @@ def test_sampled_estimator_needs_a_discrete_plant_and_the_encoders_period(arm):
     with pytest.raises(ValueError, match="discrete plant"):
         SampledEstimator(arm, encoder=Encoder(bits=14), identify=False, period_s=0.04,
                          hold_step_s=None)
-    with pytest.raises(ValueError, match="must agree"):
+    with pytest.raises(ValueError, match="whole multiple of the encoders' reading period"):
         SampledEstimator(arm, encoder=Encoder(bits=14, period_s=0.08), identify=False,
                          period_s=0.04, hold_step_s=0.01)
+    with pytest.raises(ValueError, match="whole multiple of the plant step 0.01 s"):
+        SampledEstimator(arm, encoder=Encoder(bits=14, period_s=0.015), identify=False,
+                         period_s=0.045, hold_step_s=0.01)
