@@ -14,7 +14,10 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from .sampled import step_difference_weights
+from .sampled import fit_step_difference_weights, min_mse_blend, truncation_coefficient
+
+#: The readings the velocity is fitted to: the last five.
+HISTORY = 5
 
 
 def quantise(x, resolution_rad: float) -> np.ndarray:
@@ -45,20 +48,22 @@ class Encoders(LeafSystem):
     tick.
 
     **Velocity.** Only from the readings: what a discrete plant of step h = 2 ``lead_s`` holds
-    as its velocity at the tick -- the backward difference over its last step -- of the
-    quadratic p through the last three readings, through a first-order low-pass of time
-    constant tau (exact discretisation),
+    as its velocity at the tick -- the backward difference over its last step -- of a
+    quadratic fitted to the last readings, through a first-order low-pass of time constant tau
+    (exact discretisation),
 
-        u_j = (p(t_j) - p(t_j - h)) / h = (w_2 r_{j-2} + w_1 r_{j-1} + w_0 r_j) / P,
-        v_j = a v_{j-1} + (1 - a) u_j,     a = exp(-P / tau)  (tau = 0: a = 0),
+        u_j = a_j u_wide + (1 - a_j) u_narrow,    v_j = b v_{j-1} + (1 - b) u_j,
+        b = exp(-P / tau)  (tau = 0: b = 0),
 
-    (w from :func:`~dmp_drake.online.sampled.step_difference_weights`; h = P: the bare
-    difference (r_j - r_{j-1}) / P; lead 0: the slope p'(t_j), w = (1/2, -2, 3/2)), starting
-    at rest (v_0 = 0, the readings before the first equal to it). Exact for a quadratic
-    angle, so without the lag (P - h) / 2 of the bare difference, which the goal-change
-    feed-forward would read when it plans from the link's state. White reading errors of
-    variance s^2 give u the standard deviation |w| s / P (lead 0: 2.55 s / P; the bare
-    difference 1.41 s / P), which the low-pass lowers at the price of the lag tau.
+    u_narrow of the quadratic through the last three readings, u_wide of the least-squares one
+    through the last five (half the noise, 7.8 times the truncation error on a cubic at
+    h = P / 2), blended per joint to the least expected squared error from the readings' noise
+    model (:func:`~dmp_drake.online.sampled.min_mse_blend`): noise-free readings take the
+    narrow fit, noisy ones of a smooth motion the wide one. Both are exact for a quadratic
+    angle, so neither has the lag (P - h) / 2 of the bare difference (r_j - r_{j-1}) / P, which
+    the goal-change feed-forward would read when it plans from the link's state. The readings
+    before the first are taken equal to it (at rest); the low-pass lowers the noise further at
+    the price of the lag tau.
 
     **When.** Tick j reads the angles of the instant j P: the sample is taken ``lead_s`` before
     it (at j P - lead_s, and at initialisation for j = 0). A discrete plant of step h holds the
@@ -96,11 +101,19 @@ class Encoders(LeafSystem):
             "the arms' noise streams and the part of them drawn so far",
             ValueProducer(allocate=lambda: AbstractValue.Make(()), calc=self._calc_streams),
             prerequisites_of_calc={self.all_parameters_ticket()})
-        # the slope's weights on the readings j - 2, j - 1, j
-        self.slope_weights = step_difference_weights(
-            [-2, -1, 0], 2 * self.lead_s / self.period_s) / self.period_s
-        # state: per side [readings (N), velocities (N), the readings before (N)]
-        self.DeclareDiscreteState(3 * N * self.sides)
+        # the two fits' weights on the readings j - 4 .. j, and their truncation errors
+        P, step = self.period_s, 2 * self.lead_s / self.period_s
+        self.narrow_weights, self.wide_weights = np.zeros(HISTORY), np.zeros(HISTORY)
+        self.narrow_weights[-3:] = fit_step_difference_weights([-2, -1, 0], 2, step) / P
+        self.wide_weights[:] = fit_step_difference_weights(np.arange(1 - HISTORY, 1), 2,
+                                                           step) / P
+        times = P * np.arange(1 - HISTORY, 1)
+        self.narrow_error, self.wide_error = (
+            truncation_coefficient(times, w, 2 * self.lead_s, 3)
+            for w in (self.narrow_weights, self.wide_weights))
+        # state: per side [readings (N), velocities (N), the HISTORY - 1 readings before (N each,
+        # the latest first)]
+        self.DeclareDiscreteState((HISTORY + 1) * N * self.sides)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, self.period_s - self.lead_s,
                                                 self._tick)
@@ -129,7 +142,8 @@ class Encoders(LeafSystem):
 
     def _side(self, context, side: int) -> np.ndarray:
         N = self.n_joints * self.n_arms
-        return context.get_discrete_state(0).get_value()[3 * N * side:3 * N * side + 2 * N]
+        size = (HISTORY + 1) * N
+        return context.get_discrete_state(0).get_value()[size * side:size * side + 2 * N]
 
     def _calc_streams(self, context, value) -> None:
         seeds = context.get_numeric_parameter(self.seeds_parameter).get_value()
@@ -163,17 +177,24 @@ class Encoders(LeafSystem):
     def _initialise(self, context, discrete_state):
         r = self._read(context, 0)
         discrete_state.get_mutable_vector(0).SetFromVector(
-            np.stack([r, np.zeros_like(r), r], axis=1).ravel())
+            np.stack([r, np.zeros_like(r)] + [r] * (HISTORY - 1), axis=1).ravel())
 
     def _tick(self, context, discrete_state):
         tick = int(round((context.get_time() + self.lead_s) / self.period_s))
         N = self.n_joints * self.n_arms
-        old = context.get_discrete_state(0).get_value().reshape(self.sides, 3, N)
+        old = context.get_discrete_state(0).get_value().reshape(self.sides, HISTORY + 1, N)
         r = self._read(context, tick)
-        tau = context.get_numeric_parameter(self.time_constant_parameter).get_value()[0]
+        p = context.get_numeric_parameter
+        tau = p(self.time_constant_parameter).get_value()[0]
         a = np.exp(-self.period_s / tau) if tau > 0 else 0.0
-        w = self.slope_weights
-        slope = w[0] * old[:, 2] + w[1] * old[:, 0] + w[2] * r
-        velocity = a * old[:, 1] + (1.0 - a) * slope
-        discrete_state.get_mutable_vector(0).SetFromVector(
-            np.stack([r, velocity, old[:, 0]], axis=1).ravel())
+        # the readings j - 4 .. j, oldest first, per side
+        window = np.concatenate([old[:, HISTORY - 1:1:-1], old[:, :1], r[:, None]], axis=1)
+        variance = p(self.resolution_parameter).get_value() ** 2 / 12 + \
+            p(self.noise_parameter).get_value() ** 2
+        fit = np.stack([min_mse_blend(
+            self.wide_weights @ window[side], self.narrow_weights @ window[side],
+            self.wide_weights, self.narrow_weights, self.wide_error, self.narrow_error,
+            variance[side])[0] for side in range(self.sides)])
+        velocity = a * old[:, 1] + (1.0 - a) * fit
+        discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
+            [r[:, None], velocity[:, None], window[:, -2::-1]], axis=1).ravel())

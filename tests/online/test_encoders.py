@@ -11,7 +11,9 @@ from dmp_drake.errors import UsageError
 from dmp_drake.online.encoder import Encoders, quantise
 from dmp_drake.online.options import Encoder
 from dmp_drake.online.sampled import (NODES, SampledEstimator, derivative_weights,
-                                      step_difference_weights)
+                                      fit_step_difference_weights, min_mse_blend,
+                                      TRUNCATION_SIGMAS, step_difference_weights,
+                                      truncation_coefficient)
 from dmp_drake.studies.online import check_encoder_bits
 
 
@@ -94,14 +96,15 @@ def test_readings_are_quantised_held_samples_of_each_tick():
     sampled = np.array([0.1, -1.2]) + rate * np.maximum(tick * 0.04 - 0.0025, 0)[:, None]
     np.testing.assert_allclose(drive[:, :2], quantise(sampled, d), atol=1e-12)
     np.testing.assert_array_equal(drive, gear)
-    # the velocity is the backward difference over the plant step of the quadratic through the
-    # last three readings (exact on the ramp), off the rate by at most half a count at each
-    # reading, times the weights
-    w = step_difference_weights([-2, -1, 0], 0.005 / 0.04) / 0.04
-    later = tick >= 3  # three readings of the ramp itself
+    # the velocity is the backward difference over the plant step of a blend of two quadratic
+    # fits to the last readings (both exact on the ramp), off the rate by at most half a count
+    # at each reading, times the larger of the fits' weights
+    enc = Encoders(n_joints=2, period_s=0.04, lead_s=0.0025)
+    bound = max(np.abs(enc.narrow_weights).sum(), np.abs(enc.wide_weights).sum()) * d / 2
+    later = tick >= 5  # five readings of the ramp itself
     error = np.abs(drive[later, 2:] - rate)
-    assert np.max(error) <= np.abs(w).sum() * d / 2 + 1e-12
-    assert np.max(error) > d / 0.04  # not the plant's exact velocity: counts show
+    assert np.max(error) <= bound + 1e-12
+    assert np.max(error) > 0.1 * d / 0.04  # not the plant's exact velocity: counts show
 
 
 def test_velocity_is_the_plants_step_difference_without_lag():
@@ -241,3 +244,65 @@ def test_sampled_estimator_needs_a_discrete_plant_and_the_encoders_period(arm):
     with pytest.raises(ValueError, match="whole multiple of the plant step 0.01 s"):
         SampledEstimator(arm, encoder=Encoder(bits=14, period_s=0.015), identify=False,
                          period_s=0.045, hold_step_s=0.01)
+
+
+def test_fit_weights_and_their_truncation_coefficients():
+    """The least-squares quadratic through five readings is exact for quadratics and the
+    interpolant through three equals ``step_difference_weights``; a truncation coefficient is
+    the error on t^p / p! against the step difference, 0 below the fits' degree."""
+    nodes = np.arange(-4, 1)
+    wide = fit_step_difference_weights(nodes, 2, 0.5)
+    p = np.polynomial.Polynomial([0.3, -1.2, 2.5])
+    assert wide @ p(nodes) == pytest.approx((p(0) - p(-0.5)) / 0.5, abs=1e-12)
+    np.testing.assert_allclose(fit_step_difference_weights([-2, -1, 0], 2, 0.5),
+                               step_difference_weights([-2, -1, 0], 0.5), atol=1e-12)
+    np.testing.assert_allclose(fit_step_difference_weights(nodes, 2, 0.0),
+                               np.linalg.pinv(np.vander(nodes, 3, True))[1], atol=1e-12)
+    for degree in (1, 2):
+        assert abs(truncation_coefficient(nodes, wide, 0.5, degree)) < 1e-12
+    cubic = truncation_coefficient(nodes, wide, 0.5, 3)
+    assert cubic == pytest.approx(wide @ (nodes ** 3 / 6.0) - (0.5 ** 2) / 6.0, abs=1e-12)
+
+
+def test_min_mse_blend_takes_the_exact_fit_without_noise_and_the_quiet_one_in_noise():
+    """Two estimates of one quantity from the same readings: without noise the one of the
+    smaller truncation error (weight 0 on the other); in noise and agreeing within it, the
+    least-variance combination, (var_b - cov) / (var_a + var_b - 2 cov) on the first; and the
+    blend's expected squared error, by the formula, never above either estimate's alone."""
+    wa, wb = np.array([0.25, 0.25, 0.25, 0.25]), np.array([0.0, 0.0, -1.0, 1.0])
+    ea, eb = 4.0, 0.5
+    v, a = min_mse_blend(np.array([1.3]), np.array([1.0]), wa, wb, ea, eb, 0.0)
+    assert a[0] == 0.0 and v[0] == 1.0
+    s2 = 0.01
+    v, a = min_mse_blend(np.array([1.0]), np.array([1.0]), wa, wb, ea, eb, s2)
+    var_a, var_b, cov = s2 * wa @ wa, s2 * wb @ wb, s2 * wa @ wb
+    assert a[0] == pytest.approx((var_b - cov) / (var_a + var_b - 2 * cov))
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        va, vb = rng.normal(1.0, 0.5, 1), rng.normal(1.0, 0.5, 1)
+        _, a = min_mse_blend(va, vb, wa, wb, ea, eb, s2)
+        noise = var_a + var_b - 2 * cov
+        j2 = max(0.0, (va[0] - vb[0]) ** 2 - TRUNCATION_SIGMAS ** 2 * noise) / (ea - eb) ** 2
+
+        def mse(x):
+            return j2 * (x * ea + (1 - x) * eb) ** 2 + x * x * var_a + (1 - x) ** 2 * var_b + \
+                2 * x * (1 - x) * cov
+        assert mse(a[0]) <= min(mse(0.0), mse(1.0)) + 1e-15
+
+
+def test_noisy_readings_of_a_still_angle_take_the_wide_fit():
+    """A still angle read with 1e-3 rad of noise: the velocity's spread is the wide fit's
+    noise |w_wide| sigma (to 15 %), half the narrow one's -- the blend reads no truncation."""
+    b = DiagramBuilder()
+    enc = b.AddSystem(Encoders(n_joints=2, period_s=0.02, lead_s=0.005, noise_rad=1e-3))
+    src = b.AddSystem(ConstantVectorSource(np.zeros(4)))
+    b.Connect(src.get_output_port(), enc.drive_input)
+    b.Connect(src.get_output_port(), enc.gear_input)
+    log = LogVectorOutput(enc.drive_output, b, 0.02)
+    sim = Simulator(b.Build())
+    sim.Initialize()
+    sim.AdvanceTo(40.0)
+    v = log.FindLog(sim.get_context()).data().T[10:, 2:]
+    wide = np.sqrt(enc.wide_weights @ enc.wide_weights) * 1e-3
+    narrow = np.sqrt(enc.narrow_weights @ enc.narrow_weights) * 1e-3
+    assert np.std(v) == pytest.approx(wide, rel=0.15) and narrow > 1.9 * wide
