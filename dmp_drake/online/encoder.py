@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from .sampled import fit_step_difference_weights, min_mse_blend, truncation_coefficient
+from .stencils import fit_step_difference_weights, min_mse_blend, truncation_coefficient
 
 #: The readings the velocity is fitted to: the last five.
 HISTORY = 5
@@ -58,7 +58,7 @@ class Encoders(LeafSystem):
     u_narrow of the quadratic through the last three readings, u_wide of the least-squares one
     through the last five (half the noise, 7.8 times the truncation error on a cubic at
     h = P / 2), blended per joint to the least expected squared error from the readings' noise
-    model (:func:`~dmp_drake.online.sampled.min_mse_blend`): noise-free readings take the
+    model (:func:`~dmp_drake.online.stencils.min_mse_blend`): noise-free readings take the
     narrow fit, noisy ones of a smooth motion the wide one. Both are exact for a quadratic
     angle, so neither has the lag (P - h) / 2 of the bare difference (r_j - r_{j-1}) / P, which
     the goal-change feed-forward would read when it plans from the link's state. The readings

@@ -10,10 +10,10 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from dmp_drake.errors import UsageError
 from dmp_drake.online.encoder import Encoders, quantise
 from dmp_drake.online.options import Encoder
-from dmp_drake.online.sampled import (NODES, SampledEstimator, derivative_weights,
-                                      fit_step_difference_weights, min_mse_blend,
-                                      TRUNCATION_SIGMAS, step_difference_weights,
-                                      truncation_coefficient)
+from dmp_drake.online.sampled import NODES, SampledEstimator
+from dmp_drake.online.stencils import (TRUNCATION_SIGMAS, derivative_weights,
+                                       fit_step_difference_weights, min_mse_blend,
+                                       step_difference_weights, truncation_coefficient)
 from dmp_drake.studies.online import check_encoder_bits
 
 
