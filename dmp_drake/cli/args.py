@@ -173,7 +173,7 @@ def add_encoders(p, needs: str = "--unknown-load, --adapt or --switch-goal") -> 
                         f"(with {needs}; default: the plant's exact state)")
     p.add_argument("--encoder-noise", type=bounded_float(0.0, 0.1), default=0.0, metavar="RAD",
                    help="std of the white Gaussian noise of each drive-side encoder reading "
-                        f"(0..0.1 rad, every 20 ms; combines with --encoder-bits; with {needs})")
+                        f"(0..0.1 rad, every 40 ms; combines with --encoder-bits; with {needs})")
 
 
 def add_json(p, what: str = "print one strict JSON object instead of the text") -> None:

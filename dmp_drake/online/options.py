@@ -25,13 +25,6 @@ from ..core.grid import NodeGrid
 #: theirs, so both runs sample the arm at the same instants, on the plant's ticks.
 DEFAULT_ESTIMATOR_PERIOD_S = 0.04
 
-#: How often the encoder model reads the joints: the coarser step of the Richardson pair,
-#: the fastest reading both runs share. The sampled estimators differentiate the readings
-#: at their period ends by a five-reading stencil, whose error on planar2's fastest motions
-#: was 0.01 rad/s read every 40 ms; 20 ms cut the identified dampers' bias from 0.5 % to
-#: 0.1 % (docs/sensors.md).
-DEFAULT_ENCODER_PERIOD_S = 0.02
-
 #: Prior variance of the identifier's m when the load is known (it pins m at the load).
 KNOWN_LOAD_VARIANCE_KG2 = 1e-12
 
@@ -142,7 +135,7 @@ class Encoder:
     command, read by no encoder."""
 
     noise_rad: float = 0.0
-    period_s: float = DEFAULT_ENCODER_PERIOD_S
+    period_s: float = DEFAULT_ESTIMATOR_PERIOD_S
     bits: int | None = None
     velocity_time_constant_s: float = DEFAULT_VELOCITY_TIME_CONSTANT_S
     gear: bool = True

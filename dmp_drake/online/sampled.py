@@ -2,26 +2,17 @@ r"""Estimation from encoder readings: the windowed-momentum identity on sampled 
 by an integrator and weighted by the encoders' noise model (docs/sensors.md).
 
 With :class:`~dmp_drake.online.encoder.Encoders` between the plant and the controller the
-estimators see angle readings r = x + e every reading period R (e: quantisation and noise,
-variance s^2 per reading) and no velocity they could trust. :class:`SampledEstimator` -- the
-load estimator (m) or the plant identifier (m, k, c) -- then works on these readings alone,
-over periods P, a whole number of readings:
+estimators see angle readings r = x + e every period P (e: quantisation and noise, variance
+s^2 per reading) and no velocity they could trust. :class:`SampledEstimator` -- the load
+estimator (m) or the plant identifier (m, k, c) -- then works on these readings alone:
 
-* **Velocities** at a period's end t_i as the discrete plant holds them, the backward
-  difference over its step h, of a quartic through five readings around t_i: R apart (the
-  fine stencil) or 2 R apart (the coarse one), blended per joint to the least expected
-  squared error (``min_mse_blend``): noise-free readings take the fine one, whose truncation
-  error is a twentieth of the coarse one's, noisy readings of a smooth motion the coarse one,
-  of half the noise. Exact for quartics, so without lag; the estimate of the period ending at
-  t_i is made four readings later. The coarse one alone at R = 40 ms erred by 0.01 rad/s on
-  planar2's fastest reaches, which biased the identified dampers by 0.5 %.
-* **Model terms** (the load's and the links' momentum, int (C - tau_g) dt and int dM/dt v dt)
-  from the period's ends, from its second period on with the end before them too: the
-  quadratics through the three, on the discrete plant summed over its steps as it sums them
-  (``WindowedMomentum.integral3``, ``mass_work3``); the first period by the trapezoid.
-* **Integrals** of the angles from the ends: int x dt over a period by the trapezoid with
-  its end-slope correction, and the discrete plant's left sums over its steps by
-  Euler-Maclaurin,
+* **Velocities** at a sample from the five readings around it: the derivative of their
+  interpolating quartic at t_i - h/2 (the discrete plant's velocity is the backward
+  difference over its step h, i.e. the velocity half a step back), exact for quartics, so
+  its lag is accounted for by construction; the estimate of the period ending at t_i is made
+  two samples later.
+* **Integrals** from the samples: int x dt over a period by the trapezoid with its end-slope
+  correction, and the discrete plant's left sums over its steps by Euler-Maclaurin,
   P/2 (x0 + x1) + (P^2 - h^2)/12 (x0' - x1') - h/2 (x1 - x0). The gear side is what the
   discrete plant held over each step (the command's running sums) plus this formula on the
   gear encoder's error against the command: the gear encoder's reading where the formula
@@ -57,13 +48,10 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import DiscreteTimeIntegrator
 
 from .momentum import WindowedMomentum, steps_per_period
-from .stencils import min_mse_blend, step_difference_weights, truncation_coefficient
+from .stencils import derivative_weights
 
-#: The velocity stencils' nodes: five readings R apart (the fine stencil) or 2 R apart (the
-#: coarse one), in units of their spacing.
+#: The velocity stencil: the five samples i - 2 .. i + 2.
 NODES = np.arange(-2, 3)
-#: The readings a period end's velocity is made of: i - 4 .. i + 4 (R apart).
-READINGS = 9
 
 #: The model error of one period's equation (N m s: the quadratures' residual) that stays in
 #: every later row, for the reported variances: measured on planar2's noise-free readings
@@ -80,14 +68,12 @@ class _SampledCore(WindowedMomentum):
     # what a sample keeps (N each): the drive reading, the gear reading's error against the
     # command, the command's running sums h sum q and h sum dq/dt, the gear reading
     _SAMPLE = 5
-    # what a period's end keeps (N each): theta, v, e, de/dt, Q, dQ, p0, p1, r0, r1, q, and
-    # the velocity weights' sum of squares and middle weight of v and of de/dt
-    _END = 15
+    # what a period's end keeps (N each): theta, v, e, de/dt, Q, dQ, p0, p1, r0, r1, q
+    _END = 11
 
-    def __init__(self, arm, *, n_arms, period_s, reading_period_s, hold_step_s, variances_rad2,
-                 resolutions_rad, measured_gear: bool, identify: bool, prior_kg=None,
-                 prior_variance_kg2=None, sigma=1e-3, k_rel_std=0.02, c_rel_std=0.3,
-                 ignore_before_s=0.0, until_s=None):
+    def __init__(self, arm, *, n_arms, period_s, hold_step_s, variances_rad2, resolutions_rad,
+                 measured_gear: bool, identify: bool, prior_kg=None, prior_variance_kg2=None,
+                 sigma=1e-3, k_rel_std=0.02, c_rel_std=0.3, ignore_before_s=0.0, until_s=None):
         if hold_step_s is None:
             raise ValueError("the encoder model needs a discrete plant (hold_step_s)")
         super().__init__(arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
@@ -106,29 +92,18 @@ class _SampledCore(WindowedMomentum):
         self.until_s = np.inf if until_s is None else float(until_s)
         self.ignore_before_s = float(ignore_before_s)
         P, h = self.period_s, self.hold_step_s
-        self.reading_period_s = float(reading_period_s)
-        self._readings_per_period = steps_per_period(P, self.reading_period_s)
-        R = self.reading_period_s
-        # the two stencils on the nine readings around an end (see ``_velocity``)
-        self.w_fine, self.w_coarse = np.zeros(READINGS), np.zeros(READINGS)
-        self.w_fine[2:7] = step_difference_weights(NODES, h / R) / R
-        self.w_coarse[::2] = step_difference_weights(NODES, h / (2 * R)) / (2 * R)
-        times = R * (np.arange(READINGS) - READINGS // 2)
-        self.e_fine, self.e_coarse = (truncation_coefficient(times, w, h, NODES.size)
-                                      for w in (self.w_fine, self.w_coarse))
+        self.w = derivative_weights(NODES, -0.5 * h / P) / P
         self.measured_gear_input = self.DeclareVectorInputPort(
             "measured_gear_state", 2 * N) if measured_gear else None
         self.integrals_input = self.DeclareVectorInputPort("command_integrals", 2 * N)
         Pp = self.n_params
-        self._end_size = 1 + self._END * N + 2 * B * n * n  # a flag, then the end's terms
-        for size in (1, READINGS * self._SAMPLE * N, 2 * self._end_size,
+        for size in (1, NODES.size * self._SAMPLE * N, 1 + self._END * N + 2 * B * n * n,
                      2 + 6 * N, 2 * (B * Pp * Pp + B * Pp), 2 * B * Pp,
                      1 + N * (Pp * Pp + Pp)):
             self.DeclareDiscreteState(size)
-        # a quarter step before each reading tick j R: the plant then holds the state of j R,
-        # the encoders (half a step before it) have read it, the command integrals sum to it
-        R = self.reading_period_s
-        self.DeclarePeriodicDiscreteUpdateEvent(R, R - 0.25 * h, self._update)
+        # a quarter step before each tick j P: the plant then holds the state of j P, the
+        # encoders (half a step before it) have read it, the command integrals sum to it
+        self.DeclarePeriodicDiscreteUpdateEvent(P, P - 0.25 * h, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._reset)
         self._declare_outputs()
 
@@ -220,91 +195,61 @@ class _SampledCore(WindowedMomentum):
 
     def _update(self, context, discrete_state):
         # ``discrete_state`` holds a copy of the current state on entry (Drake's contract)
-        P, R = self.period_s, self.reading_period_s
-        j = int(round((context.get_time() + 0.25 * self.hold_step_s) / R))
-        middle = READINGS // 2
-        t_end = (j - middle) * R  # the reading this one completes the stencils of
+        P = self.period_s
+        j = int(round((context.get_time() + 0.25 * self.hold_step_s) / P))
+        t_end = (j - 2) * P  # the period's end this sample completes: two samples back
         if t_end > self.until_s + 1e-9:
             return  # frozen: the estimate is final
         N = self.arm.n_joints * self.n_arms
         count = int(round(context.get_discrete_state(self.COUNT).GetAtIndex(0)))
         buffer = context.get_discrete_state(self.BUFFER).get_value().reshape(
-            READINGS, self._SAMPLE, N)
+            NODES.size, self._SAMPLE, N)
         buffer = np.concatenate([buffer[1:], self._read(context)[None]])
         discrete_state.get_mutable_vector(self.COUNT).SetAtIndex(0, count + 1)
         discrete_state.get_mutable_vector(self.BUFFER).SetFromVector(buffer.ravel())
-        if count + 1 < READINGS or (j - middle) % self._readings_per_period:
-            return  # no full stencils yet, or their middle is not a period's end
+        if count + 1 < NODES.size:
+            return
         end = self._end_terms(buffer)
-        # the END group: the last period end, then the one before it (each flagged when set)
-        ends = context.get_discrete_state(self.END).get_value()
-        old, before = ends[:self._end_size], ends[self._end_size:]
+        old = context.get_discrete_state(self.END).get_value()
         if old[0] > 0 and t_end - P >= self.ignore_before_s - 1e-9:
-            self._add_period(context, discrete_state, old[1:], end,
-                             before[1:] if before[0] > 0 else None)
-        discrete_state.get_mutable_vector(self.END).SetFromVector(np.concatenate(
-            [[1.0], end, old]))
-
-    def _velocity(self, readings, variance: float):
-        """(velocity (N,), its weights' sum of squares and middle weight (N,) each) at the middle
-        of ``readings`` (9, N; reading variance ``variance``): the blend of the coarse and the
-        fine stencil that minimises the expected squared error, per joint
-        (:func:`~dmp_drake.online.stencils.min_mse_blend`; their truncation errors, of the fifth
-        derivative, about 21 to 1). Noise-free readings take the fine stencil, noise over a
-        slow motion the coarse one (half the noise gain)."""
-        wc, wf = self.w_coarse, self.w_fine
-        v, a = min_mse_blend(wc @ readings, wf @ readings, wc, wf, self.e_coarse, self.e_fine,
-                             variance)
-        w = a[:, None] * wc + (1.0 - a[:, None]) * wf  # (N, 9)
-        return v, np.sum(w * w, axis=1), w[:, READINGS // 2]
+            self._add_period(context, discrete_state, old[1:], end)
+        discrete_state.get_mutable_vector(self.END).SetFromVector(np.concatenate([[1.0], end]))
 
     def _end_terms(self, buffer) -> np.ndarray:
-        """A period end (the buffer's middle reading): theta, v, e, de/dt, Q, dQ, p0, p1, r0,
-        r1, q, and the velocity weights' sum of squares and middle weight of v and of de
-        (N each), and the M0, M1 blocks."""
-        theta, e, Q, dQ, q = buffer[READINGS // 2]
-        v, w2_v, w0_v = self._velocity(buffer[:, 0], self.s_theta2)
-        de, w2_e, w0_e = self._velocity(buffer[:, 1], self.s_gear2)
+        """A period end (the buffer's middle sample): theta, v, e, de/dt, Q, dQ, p0, p1, r0,
+        r1, q (N each) and the M0, M1 blocks."""
+        theta, e, Q, dQ, q = buffer[2]
+        v = np.tensordot(self.w, buffer[:, 0], axes=1)
+        de = np.tensordot(self.w, buffer[:, 1], axes=1)
         M0, M1, r0, r1 = self.model.load_parts(theta, v)
         vb = v.reshape(self.n_arms, 1, -1)
         p0, p1 = np.vecdot(M0, vb).ravel(), np.vecdot(M1, vb).ravel()
-        return np.concatenate([theta, v, e, de, Q, dQ, p0, p1, r0, r1, q, w2_v, w0_v, w2_e,
-                               w0_e, M0.ravel(),
+        return np.concatenate([theta, v, e, de, Q, dQ, p0, p1, r0, r1, q, M0.ravel(),
                                M1.ravel()])
 
     def _split(self, end):
-        """(terms (11, N), M0, M1 (B, n, n), velocity weights (4, N): sum of squares and
-        middle weight of v, then of de/dt) of a stored period end."""
+        """(rows (11, N), M0, M1 (B, n, n)) of a stored period end."""
         B, n = self.n_arms, self.arm.n_joints
         N = B * n
         rows = end[:self._END * N].reshape(self._END, N)
         blocks = end[self._END * N:].reshape(2, B, n, n)
-        return rows[:11], blocks[0], blocks[1], rows[11:]
+        return rows, blocks[0], blocks[1]
 
-    def _period(self, old, new, before=None):
+    def _period(self, old, new):
         """(a, b, phi, d) (4, N) of the period between two stored ends (see the module), and
         how still its readings stayed (N,): per side 1 - (change / count), clipped at 0,
-        weighted by the sides' counts^2 (0 without quantisation). With the end ``before``
-        ``old`` (from the second period on) the model terms are the quadratics' through the
-        three (``integral3``, ``mass_work3``), else the trapezoid's."""
+        weighted by the sides' counts^2 (0 without quantisation)."""
         P, h = self.period_s, self.hold_step_s
-        (th0, v0, e0, de0, Q0, dQ0, p00, p10, r00, r10, q0), M00, M10, _ = self._split(old)
-        (th1, v1, e1, de1, Q1, dQ1, p01, p11, r01, r11, q1), M01, M11, _ = self._split(new)
+        (th0, v0, e0, de0, Q0, dQ0, p00, p10, r00, r10, q0), M00, M10 = self._split(old)
+        (th1, v1, e1, de1, Q1, dQ1, p01, p11, r01, r11, q1), M01, M11 = self._split(new)
 
         def left_sum(x0, x1, d0, d1):  # h sum over the plant's steps, from the ends
             return 0.5 * P * (x0 + x1) + (P * P - h * h) / 12 * (d0 - d1) - 0.5 * h * (x1 - x0)
         a = (Q1 - Q0) + left_sum(e0, e1, de0, de1) - left_sum(th0, th1, v0, v1)
         b = (dQ1 - dQ0) + (e1 - e0) - 0.5 * h * (de1 - de0) - (th1 - th0)
-        if before is not None:
-            (_, vm, _, _, _, _, _, _, r0m, r1m, _), M0m, M1m, _ = self._split(before)
-            phi = (p11 - p10) - self.mass_work3((M1m, M10, M11), (vm, v0, v1)) + \
-                self.integral3(r1m, r10, r11)
-            d = (p01 - p00) - self.mass_work3((M0m, M00, M01), (vm, v0, v1)) + \
-                self.integral3(r0m, r00, r01)
-        else:
-            v_mean = (0.5 * (v0 + v1)).reshape(self.n_arms, 1, -1)
-            phi = (p11 - p10) - np.vecdot(M11 - M10, v_mean).ravel() + self.integral(r10, r11)
-            d = (p01 - p00) - np.vecdot(M01 - M00, v_mean).ravel() + self.integral(r00, r01)
+        v_mean = (0.5 * (v0 + v1)).reshape(self.n_arms, 1, -1)
+        phi = (p11 - p10) - np.vecdot(M11 - M10, v_mean).ravel() + self.integral(r10, r11)
+        d = (p01 - p00) - np.vecdot(M01 - M00, v_mean).ravel() + self.integral(r00, r01)
         still = np.zeros_like(a)
         if self.quantised:
             counts2 = self.resolutions ** 2
@@ -315,31 +260,28 @@ class _SampledCore(WindowedMomentum):
             still /= counts2.sum()
         return np.stack([a, b, phi, d]), still
 
-    def _row_covariance(self, M0, M1, weights, interior: float) -> np.ndarray:
+    def _row_covariance(self, M0, M1, interior: float) -> np.ndarray:
         """(N, 4, 4) the covariance of the reading errors' part of a row's (phi, a, b, d) at
-        one of its ends (blocks M0, M1 there; ``weights`` (4, N) its velocities' sums of
-        squares w2 and middle weights w0, of v and of de/dt), the spring's trapezoid over
-        ``interior`` samples between the ends included: every term linear in the errors of the
-        readings around the end (through their velocity weights) and the interior's."""
-        B, n = self.n_arms, self.arm.n_joints
+        one of its ends (blocks M0, M1 there), the spring's trapezoid over ``interior``
+        samples between the ends included: every term linear in the errors of the five
+        readings around the end (their velocity weights w) and the interior's."""
+        n = self.arm.n_joints
         st2, sg2 = self.s_theta2, self.s_gear2
         sd2 = st2 + sg2
         P, h = self.period_s, self.hold_step_s
-        w2, w0, w2e, w0e = weights
+        w2, w0 = self.w @ self.w, self.w[NODES.size // 2]
         al, be, hh = 0.5 * (P - h), (P * P - h * h) / 12, 0.5 * h
         diag = np.arange(n)
         m1 = M1[:, diag, diag].ravel()  # the blocks' diagonals, arm-major
         m0 = M0[:, diag, diag].ravel()
         R = np.zeros((m1.size, 4, 4))
-        wk = st2 * w2.reshape(B, 1, n)  # joint k's velocity noise, in joint j's momentum
-        R[:, 0, 0] = np.sum(M1 ** 2 * wk, axis=2).ravel()
-        R[:, 0, 3] = R[:, 3, 0] = np.sum(M1 * M0 * wk, axis=2).ravel()
-        R[:, 3, 3] = np.sum(M0 ** 2 * wk, axis=2).ravel()
-        R[:, 1, 1] = (al * al - 2 * al * be * w0 + be * be * w2) * st2 + \
-            (al * al - 2 * al * be * w0e + be * be * w2e) * sg2 + P * P * interior * sd2
-        R[:, 2, 2] = sd2 - 2 * hh * w0e * sg2 + hh * hh * w2e * sg2
-        R[:, 1, 2] = R[:, 2, 1] = (al - be * w0) * st2 + (al - be * w0e) * sg2 - \
-            hh * (al * w0e - be * w2e) * sg2
+        R[:, 0, 0] = w2 * st2 * np.sum(M1 ** 2, axis=2).ravel()
+        R[:, 0, 3] = R[:, 3, 0] = w2 * st2 * np.sum(M1 * M0, axis=2).ravel()
+        R[:, 3, 3] = w2 * st2 * np.sum(M0 ** 2, axis=2).ravel()
+        R[:, 1, 1] = (al * al - 2 * al * be * w0 + be * be * w2) * sd2 + \
+            P * P * interior * sd2
+        R[:, 2, 2] = sd2 - 2 * hh * w0 * sg2 + hh * hh * w2 * sg2
+        R[:, 1, 2] = R[:, 2, 1] = (al - be * w0) * sd2 - hh * (al * w0 - be * w2) * sg2
         ka = (be * w2 - al * w0) * st2  # cov(d theta'/dt, a) per unit inertia
         R[:, 0, 1] = R[:, 1, 0] = m1 * ka
         R[:, 3, 1] = R[:, 1, 3] = m0 * ka
@@ -386,23 +328,23 @@ class _SampledCore(WindowedMomentum):
             H[rows, self.n_main + n + idx] = self._k * slow + self._c * still
         return H, target
 
-    def _add_period(self, context, discrete_state, old, new, before) -> None:
+    def _add_period(self, context, discrete_state, old, new) -> None:
         B, n, Pp = self.n_arms, self.arm.n_joints, self.n_params
         N = B * n
         sums = context.get_discrete_state(self.SUMS).get_value().copy()
         sigma2 = context.get_numeric_parameter(self.sigma_parameter).get_value()[0] ** 2
         if sums[0] == 0:  # the first period: the rows' common start
-            _, M0s, M1s, ws = self._split(old)
+            _, M0s, M1s = self._split(old)
             sums[0] = 1.0
             sums[2 + 5 * N:] = sigma2 + self._noise_terms(
-                context, self._row_covariance(M0s, M1s, ws, 0.0))[0]
+                context, self._row_covariance(M0s, M1s, 0.0))[0]
         sums[1] += 1.0
-        period, still = self._period(old, new, before)
+        period, still = self._period(old, new)
         sums[2:2 + 4 * N] += period.ravel()
         sums[2 + 4 * N:2 + 5 * N] += self.period_s * still
-        _, M0, M1, ws = self._split(new)
+        _, M0, M1 = self._split(new)
         variance, noise_HH, noise_Hd = self._noise_terms(
-            context, self._row_covariance(M0, M1, ws, sums[1] - 1.0))
+            context, self._row_covariance(M0, M1, sums[1] - 1.0))
         weight = (1.0 / (sigma2 + variance)).reshape(B, n)
         H, target = self._rows(sums, still)
         H, target = H.reshape(B, n, Pp), target.reshape(B, n)
@@ -439,11 +381,6 @@ class _SampledCore(WindowedMomentum):
         return M2.sum(axis=1)
 
 
-def _whole_multiple(x: float, unit: float) -> bool:
-    r = x / unit
-    return round(r) >= 1 and abs(r - round(r)) < 1e-9
-
-
 class SampledEstimator(Diagram):
     """The load estimator (``identify=False``: m, the springs and dampers the model's) or the
     plant identifier (``identify=True``: m and every joint's k and c) on encoder readings.
@@ -454,10 +391,9 @@ class SampledEstimator(Diagram):
     ``variance_kg2`` (n_arms), and for the identifier ``stiffness``, ``damping`` and their
     ``stiffness_variance``, ``damping_variance`` (n_arms n). ``encoder``: the
     :class:`~dmp_drake.online.options.Encoder` read (its noise model weights the data), on
-    a discrete plant of step ``hold_step_s``. The encoders' reading period R divides the
-    estimators' ``period_s`` P, and the plant step divides R; periods ending after
-    ``until_s`` are not used (the estimate is then final), nor those starting before
-    ``ignore_before_s``. The method is the module's."""
+    a discrete plant of step ``hold_step_s`` whose ticks the encoder period divides; periods
+    ending after ``until_s`` are not used (the estimate is then final), nor those starting
+    before ``ignore_before_s``. The method is the module's."""
 
     def __init__(self, arm, *, encoder, identify: bool, n_arms: int = 1, period_s: float,
                  hold_step_s: float, prior_kg=None, prior_variance_kg2=None,
@@ -466,16 +402,13 @@ class SampledEstimator(Diagram):
         Diagram.__init__(self)
         if hold_step_s is None:
             raise ValueError("the encoder model needs a discrete plant (a time step)")
-        R = float(encoder.period_s)
-        if not _whole_multiple(R, float(hold_step_s)):
-            raise ValueError(f"the encoders read every {R} s, which must be a whole multiple "
-                             f"of the plant step {hold_step_s} s")
-        if not _whole_multiple(float(period_s), R):
-            raise ValueError(f"the estimators' period {period_s} s must be a whole multiple of "
-                             f"the encoders' reading period {R} s")
+        steps_per_period(float(period_s), float(hold_step_s))
+        if abs(float(encoder.period_s) - float(period_s)) > 1e-12:
+            raise ValueError(f"the estimators sample every {period_s} s, the encoders every "
+                             f"{encoder.period_s} s: they must agree")
         builder = DiagramBuilder()
         core = builder.AddNamedSystem("estimator", _SampledCore(
-            arm, n_arms=n_arms, period_s=period_s, reading_period_s=R, hold_step_s=hold_step_s,
+            arm, n_arms=n_arms, period_s=period_s, hold_step_s=hold_step_s,
             variances_rad2=(encoder.reading_variance_rad2, encoder.gear_reading_variance_rad2),
             resolutions_rad=(encoder.resolution_rad,
                              encoder.resolution_rad if encoder.gear else 0.0),

@@ -18,9 +18,9 @@ from ..arm.model import ArmModel
 from ..checks import finite, number_in, seed as check_seed
 from ..errors import UsageError
 from ..io.files import json_float
-from ..online.options import (DEFAULT_ENCODER_PERIOD_S, DEFAULT_ESTIMATOR_PERIOD_S,
-                              MAX_ENCODER_BITS, MIN_ENCODER_BITS, Encoder, GoalChanges,
-                              LoadEstimation, OnlineOptions, SelfCalibration)
+from ..online.options import (DEFAULT_ESTIMATOR_PERIOD_S, MAX_ENCODER_BITS, MIN_ENCODER_BITS,
+                              Encoder, GoalChanges, LoadEstimation, OnlineOptions,
+                              SelfCalibration)
 from ..sim.engine import Batch, Outcome
 from ..sim.parallel import ParallelEngine, check_workers
 from .checks import check_goal, check_load, check_plant, check_weights, seeds
@@ -32,25 +32,18 @@ MAX_HOLD_S = 3600.0
 def online_options(weights, *, unknown_load: bool = False, adapt: bool = False,
                    encoder_noise_rad: float = 0.0, encoder_bits: int | None = None,
                    extrapolate: bool = False, feedforward: bool = True,
-                   period_s: float = DEFAULT_ESTIMATOR_PERIOD_S,
-                   encoder_period_s: float | None = None) -> OnlineOptions:
+                   period_s: float = DEFAULT_ESTIMATOR_PERIOD_S) -> OnlineOptions:
     """The online bank for trained ``weights``: the load estimated if ``unknown_load``, the
     plant identified if ``adapt``; with ``encoder_bits`` or ``encoder_noise_rad`` the
     controller reads joint encoders -- both angles of each joint quantised to that many bits
     per turn, the drive side's with Gaussian noise of that standard deviation, velocities from
     the readings (``Encoder``) -- else the plant's exact state; ``feedforward``: a goal change
     is followed by the planned gear command (False: the DMP alone); ``period_s``: the
-    estimator's and identifier's period; ``encoder_period_s``: how often the encoders read
-    (None: ``DEFAULT_ENCODER_PERIOD_S`` where it divides ``period_s``, else ``period_s``)."""
-    if encoder_period_s is None:
-        r = period_s / DEFAULT_ENCODER_PERIOD_S
-        encoder_period_s = DEFAULT_ENCODER_PERIOD_S if round(r) >= 1 and \
-            abs(r - round(r)) < 1e-9 else period_s
+    estimator's, identifier's and encoders' period."""
     return OnlineOptions.from_weights(
         weights, load_estimation=LoadEstimation(period_s=period_s) if unknown_load else None,
         self_calibration=SelfCalibration(period_s=period_s) if adapt else None,
-        encoder=Encoder(noise_rad=encoder_noise_rad, bits=encoder_bits,
-                        period_s=encoder_period_s),
+        encoder=Encoder(noise_rad=encoder_noise_rad, bits=encoder_bits, period_s=period_s),
         goals=GoalChanges(feedforward=feedforward), extrapolate=extrapolate)
 
 

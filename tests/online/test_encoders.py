@@ -238,12 +238,9 @@ def test_sampled_estimator_needs_a_discrete_plant_and_the_encoders_period(arm):
     with pytest.raises(ValueError, match="discrete plant"):
         SampledEstimator(arm, encoder=Encoder(bits=14), identify=False, period_s=0.04,
                          hold_step_s=None)
-    with pytest.raises(ValueError, match="whole multiple of the encoders' reading period"):
+    with pytest.raises(ValueError, match="must agree"):
         SampledEstimator(arm, encoder=Encoder(bits=14, period_s=0.08), identify=False,
                          period_s=0.04, hold_step_s=0.01)
-    with pytest.raises(ValueError, match="whole multiple of the plant step 0.01 s"):
-        SampledEstimator(arm, encoder=Encoder(bits=14, period_s=0.015), identify=False,
-                         period_s=0.045, hold_step_s=0.01)
 
 
 def test_fit_weights_and_their_truncation_coefficients():
