@@ -56,8 +56,9 @@ class Encoders(LeafSystem):
         b = exp(-P / tau)  (tau = 0: b = 0),
 
     u_narrow of the quadratic through the last three readings, u_wide of the least-squares one
-    through the last five (half the noise, 7.8 times the truncation error on a cubic at
-    h = P / 2), blended per joint to the least expected squared error from the readings' noise
+    through the last five (P = 40 ms over a 10 ms plant: standard deviations 2.26 and
+    1.05 s / P for readings of variance s^2, truncation errors on a cubic 1 : 5.5), blended
+    per joint to the least expected squared error from the readings' noise
     model (:func:`~dmp_drake.online.stencils.min_mse_blend`): noise-free readings take the
     narrow fit, noisy ones of a smooth motion the wide one. Both are exact for a quadratic
     angle, so neither has the lag (P - h) / 2 of the bare difference (r_j - r_{j-1}) / P, which

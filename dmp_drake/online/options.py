@@ -128,9 +128,9 @@ class Encoder:
     On, an :class:`~dmp_drake.online.encoder.Encoders` model sits between the plant and the
     controller: each joint's drive-side (link) angle is read with white Gaussian noise
     ``noise_rad`` and its gear-side (motor) angle (``gear``) with ``gear_noise_rad``, both
-    quantised to ``bits`` per turn (None: not quantised); velocities are the backward
-    difference of the readings through a first-order low-pass of ``velocity_time_constant_s``
-    (0: the bare difference). The estimators then take only the readings, and weight them by
+    quantised to ``bits`` per turn (None: not quantised); velocities are fitted to the last
+    readings without lag (a blend of two quadratic fits, see ``Encoders``) and pass a
+    first-order low-pass of ``velocity_time_constant_s`` (0: none). The estimators then take only the readings, and weight them by
     this noise model (docs/sensors.md). ``gear=False``: the gear side is the controller's own
     command, read by no encoder."""
 
