@@ -65,8 +65,8 @@ class LoadEstimator(Diagram):
 
     Inputs ``gear_state`` = [q, dq/dt] (the DMP's ``desired_state``) and ``drive_state`` =
     [theta, dtheta/dt] (the plant's exact state; encoder readings go to the
-    ``SampledEstimator``), both arm-major with n joints per arm. Outputs ``load_kg`` (n_arms) and ``variance_kg2``
-    (n_arms).
+    ``SampledEstimator``), both arm-major with n joints per arm. Outputs ``load_kg`` (n_arms)
+    and ``variance_kg2`` (n_arms).
 
     **Equation.** The windowed-momentum identity y_k = m phi_k of each period
     (:mod:`dmp_drake.online.momentum`), n equations per period, all terms from Drake on the

@@ -130,9 +130,9 @@ class Encoder:
     ``noise_rad`` and its gear-side (motor) angle (``gear``) with ``gear_noise_rad``, both
     quantised to ``bits`` per turn (None: not quantised); velocities are fitted to the last
     readings without lag (a blend of two quadratic fits, see ``Encoders``) and pass a
-    first-order low-pass of ``velocity_time_constant_s`` (0: none). The estimators then take only the readings, and weight them by
-    this noise model (docs/sensors.md). ``gear=False``: the gear side is the controller's own
-    command, read by no encoder."""
+    first-order low-pass of ``velocity_time_constant_s`` (0: none). The estimators then take
+    only the readings, and weight them by this noise model (docs/sensors.md). ``gear=False``:
+    the gear side is the controller's own command, read by no encoder."""
 
     noise_rad: float = 0.0
     period_s: float = DEFAULT_ESTIMATOR_PERIOD_S

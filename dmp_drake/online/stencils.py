@@ -29,26 +29,6 @@ def derivative_weights(nodes, u: float) -> np.ndarray:
     return w
 
 
-def lagrange_weights(nodes, u: float) -> np.ndarray:
-    """Weights L_l with sum_l L_l x(l) = p(u) for the polynomial p through (l, x(l)) at the
-    ``nodes`` (Lagrange)."""
-    nodes = np.asarray(nodes, dtype=float)
-    return np.array([np.prod((u - np.delete(nodes, j)) / (xj - np.delete(nodes, j)))
-                     for j, xj in enumerate(nodes)])
-
-
-def step_difference_weights(nodes, step: float) -> np.ndarray:
-    """Weights with sum_l w_l x(l) = (p(0) - p(-step)) / step, p the polynomial through
-    (l, x(l)) at the ``nodes`` (which hold 0): the backward difference over ``step`` of the
-    interpolant -- what a discrete plant holds as its velocity when ``step`` is its time step
-    in units of the nodes' spacing (step 1: the bare difference of the last two readings);
-    step -> 0: the derivative at 0 (``derivative_weights``)."""
-    if step <= 0:
-        return derivative_weights(nodes, 0.0)
-    at_zero = (np.asarray(nodes) == 0).astype(float)
-    return (at_zero - lagrange_weights(nodes, -float(step))) / float(step)
-
-
 def fit_step_difference_weights(nodes, degree: int, step: float) -> np.ndarray:
     """Weights with sum_l w_l x(l) = (p(0) - p(-step)) / step, p the least-squares polynomial of
     ``degree`` through (l, x(l)) at the ``nodes`` (the interpolant when there are degree + 1;

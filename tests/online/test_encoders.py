@@ -13,7 +13,7 @@ from dmp_drake.online.options import Encoder
 from dmp_drake.online.sampled import NODES, SampledEstimator
 from dmp_drake.online.stencils import (TRUNCATION_SIGMAS, derivative_weights,
                                        fit_step_difference_weights, min_mse_blend,
-                                       step_difference_weights, truncation_coefficient)
+                                       truncation_coefficient)
 from dmp_drake.studies.online import check_encoder_bits
 
 
@@ -133,7 +133,7 @@ def test_velocity_low_pass_lags_a_ramp_by_its_time_constant():
     t, drive, _ = run_encoders(Ramp([0.0, 0.0], [1.0, 2.0]), t_end=1.0,
                                velocity_time_constant_s=tau)
     a = np.exp(-P / tau)
-    w = step_difference_weights([-2, -1, 0], 2 * lead / P) / P
+    w = fit_step_difference_weights([-2, -1, 0], 2, 2 * lead / P) / P
     r = [0.0, 0.0, 0.0] + [j * P - lead for j in range(1, 30)]  # rate 1: two before, then 0
     v = [0.0]
     for j in range(1, 30):
@@ -183,21 +183,22 @@ def test_derivative_weights_are_exact_for_quartics():
 
 
 def test_step_difference_weights_are_the_interpolants_backward_difference():
-    """(p(0) - p(-s)) / s of the interpolant, exact for quartics through five nodes and for
-    quadratics through three; s = 1 on the nodes' spacing is the bare difference of the last
-    two, s -> 0 the derivative at 0; what a discrete plant of step s holds as its velocity."""
+    """(p(0) - p(-s)) / s of the interpolant (as many nodes as coefficients), exact for quartics
+    through five nodes and for quadratics through three; s = 1 on the nodes' spacing is the bare
+    difference of the last two, s -> 0 the derivative at 0; what a discrete plant of step s
+    holds as its velocity."""
     rng = np.random.default_rng(4)
     for nodes, degree in ((NODES, 4), (np.array([-2, -1, 0]), 2)):
         for step in (0.125, 0.5, 1.0):
             p = np.polynomial.Polynomial(rng.normal(size=degree + 1))
-            w = step_difference_weights(nodes, step)
+            w = fit_step_difference_weights(nodes, degree, step)
             assert w @ p(nodes) == pytest.approx((p(0) - p(-step)) / step, abs=1e-12)
-    np.testing.assert_allclose(step_difference_weights([-2, -1, 0], 1.0), [0, -1, 1],
-                               atol=1e-15)
-    np.testing.assert_allclose(step_difference_weights(NODES, 1e-7),
+    np.testing.assert_allclose(fit_step_difference_weights([-2, -1, 0], 2, 1.0), [0, -1, 1],
+                               atol=1e-12)
+    np.testing.assert_allclose(fit_step_difference_weights(NODES, 4, 1e-7),
                                derivative_weights(NODES, 0.0), atol=1e-5)
-    np.testing.assert_array_equal(step_difference_weights(NODES, 0.0),
-                                  derivative_weights(NODES, 0.0))
+    np.testing.assert_allclose(fit_step_difference_weights(NODES, 4, 0.0),
+                               derivative_weights(NODES, 0.0), atol=1e-12)
 
 
 def test_sampled_estimator_is_exact_on_the_static_balance(arm):
@@ -244,15 +245,13 @@ def test_sampled_estimator_needs_a_discrete_plant_and_the_encoders_period(arm):
 
 
 def test_fit_weights_and_their_truncation_coefficients():
-    """The least-squares quadratic through five readings is exact for quadratics and the
-    interpolant through three equals ``step_difference_weights``; a truncation coefficient is
-    the error on t^p / p! against the step difference, 0 below the fits' degree."""
+    """The least-squares quadratic through five readings is exact for quadratics; step 0 gives
+    its slope at 0; a truncation coefficient is the error on t^p / p! against the step
+    difference, 0 below the fits' degree."""
     nodes = np.arange(-4, 1)
     wide = fit_step_difference_weights(nodes, 2, 0.5)
     p = np.polynomial.Polynomial([0.3, -1.2, 2.5])
     assert wide @ p(nodes) == pytest.approx((p(0) - p(-0.5)) / 0.5, abs=1e-12)
-    np.testing.assert_allclose(fit_step_difference_weights([-2, -1, 0], 2, 0.5),
-                               step_difference_weights([-2, -1, 0], 0.5), atol=1e-12)
     np.testing.assert_allclose(fit_step_difference_weights(nodes, 2, 0.0),
                                np.linalg.pinv(np.vander(nodes, 3, True))[1], atol=1e-12)
     for degree in (1, 2):
