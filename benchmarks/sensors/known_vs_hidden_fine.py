@@ -38,7 +38,7 @@ G, L = grid_of(arm, w, False)
 def worse_cells() -> list:
     """(sensor, k scale, c scale) of the cells where the load known ended worse at T + 1 s (the
     results as table.py reads them)."""
-    rows = {(r["sensor"], r["case"]): r for r in results.merged("planar2")["rows"]}
+    rows = {(r["sensor"], r["case"]): r for r in results.result("planar2")["rows"]}
     return [(s, rows[(s, c)]["k_scale"], rows[(s, c)]["c_scale"]) for s, c in rows
             if c.endswith("load known") and (s, c[:-5] + "hidden") in rows
             and rows[(s, c)]["max_hold_error_m"] > rows[(s, c[:-5] + "hidden")]["max_hold_error_m"]]

@@ -9,7 +9,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parents[2] / "docs" / "sensors"
 
 
-def merged(model: str) -> dict:
+def result(model: str) -> dict:
     """The result of ``model``: <model>.json with <model>_exact.json's rows and pushes in place
     of the same ones."""
     d = json.loads((HERE / f"{model}.json").read_text())
@@ -35,6 +35,6 @@ def load(description: str, settings: list[str]):
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--model", default="planar2")
     a = p.parse_args()
-    d = merged(a.model)
+    d = result(a.model)
     rows = {(r["sensor"], r["case"]): r for r in d["rows"]}
     return a, d, rows, [s for s in settings if any(k[0] == s for k in rows)]
