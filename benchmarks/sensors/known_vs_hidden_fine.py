@@ -1,6 +1,6 @@
 """--adapt, load known against hidden, on a finer engine -> docs/sensors/known_vs_hidden_fine.json.
 
-The (sensor, mismatch) cells of docs/sensors/planar2.json (and planar2_exact.json) where the
+The (sensor, mismatch) cells of docs/sensors/planar2.json where the
 known-load case ended worse at T + 1 s than the hidden-load one: each case's 1,430 rollouts on
 the engine's default (10 / 20 ms Richardson pair, as measured there), then the worst WORST of
 each case (by hold error, their union) again at a 1.25 ms plant step without extrapolation,
