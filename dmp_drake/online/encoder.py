@@ -112,9 +112,9 @@ class Encoders(LeafSystem):
         self.narrow_error, self.wide_error = (
             truncation_coefficient(times, w, 2 * self.lead_s, 3)
             for w in (self.narrow_weights, self.wide_weights))
-        # state: per side [readings (N), velocities (N), the HISTORY - 1 readings before (N each,
-        # the latest first)]
-        self.DeclareDiscreteState((HISTORY + 1) * N * self.sides)
+        # state: per side [readings (N), velocities (N), the HISTORY - 2 readings before them
+        # (N each, the latest first)]
+        self.DeclareDiscreteState(HISTORY * N * self.sides)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, self.period_s - self.lead_s,
                                                 self._tick)
@@ -143,7 +143,7 @@ class Encoders(LeafSystem):
 
     def _side(self, context, side: int) -> np.ndarray:
         N = self.n_joints * self.n_arms
-        size = (HISTORY + 1) * N
+        size = HISTORY * N
         return context.get_discrete_state(0).get_value()[size * side:size * side + 2 * N]
 
     def _calc_streams(self, context, value) -> None:
@@ -178,12 +178,12 @@ class Encoders(LeafSystem):
     def _initialise(self, context, discrete_state):
         r = self._read(context, 0)
         discrete_state.get_mutable_vector(0).SetFromVector(
-            np.stack([r, np.zeros_like(r)] + [r] * (HISTORY - 1), axis=1).ravel())
+            np.stack([r, np.zeros_like(r)] + [r] * (HISTORY - 2), axis=1).ravel())
 
     def _tick(self, context, discrete_state):
         tick = int(round((context.get_time() + self.lead_s) / self.period_s))
         N = self.n_joints * self.n_arms
-        old = context.get_discrete_state(0).get_value().reshape(self.sides, HISTORY + 1, N)
+        old = context.get_discrete_state(0).get_value().reshape(self.sides, HISTORY, N)
         r = self._read(context, tick)
         p = context.get_numeric_parameter
         tau = p(self.time_constant_parameter).get_value()[0]
@@ -192,10 +192,9 @@ class Encoders(LeafSystem):
         window = np.concatenate([old[:, HISTORY - 1:1:-1], old[:, :1], r[:, None]], axis=1)
         variance = p(self.resolution_parameter).get_value() ** 2 / 12 + \
             p(self.noise_parameter).get_value() ** 2
-        fit = np.stack([min_mse_blend(
-            self.wide_weights @ window[side], self.narrow_weights @ window[side],
-            self.wide_weights, self.narrow_weights, self.wide_error, self.narrow_error,
-            variance[side])[0] for side in range(self.sides)])
+        fit, _ = min_mse_blend(self.wide_weights @ window, self.narrow_weights @ window,
+                               self.wide_weights, self.narrow_weights, self.wide_error,
+                               self.narrow_error, variance[:, None])
         velocity = a * old[:, 1] + (1.0 - a) * fit
         discrete_state.get_mutable_vector(0).SetFromVector(np.concatenate(
-            [r[:, None], velocity[:, None], window[:, -2::-1]], axis=1).ravel())
+            [r[:, None], velocity[:, None], window[:, -2:0:-1]], axis=1).ravel())
