@@ -121,8 +121,13 @@ def test_velocity_is_the_plants_step_difference_without_lag():
     later = tick >= 3
     want = np.array([0.5, 1.0]) + accel * (tick[later, None] * P - 2 * lead)
     np.testing.assert_allclose(drive[later, 2:], want, atol=1e-12)
-    bare_lag = np.abs(accel) * P / 2 - np.abs(accel) * lead
-    assert np.all(bare_lag > 0.05)  # what the bare difference would be off by
+    # the bare difference of these very readings lags by (P - 2 lead) / 2: 0.06 / 0.1 rad/s
+    ticks, first = np.unique(tick, return_index=True)
+    readings = drive[first, :2]
+    bare = np.diff(readings, axis=0)[2:] / P
+    lag = want[np.searchsorted(tick[later], ticks[3:])] - bare
+    np.testing.assert_allclose(lag, np.tile(accel * (P - 2 * lead) / 2, (len(lag), 1)),
+                               atol=1e-9)
 
 
 def test_velocity_low_pass_lags_a_ramp_by_its_time_constant():
